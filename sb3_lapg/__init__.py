@@ -1,0 +1,1 @@
+"""sb3-lapg: Lazily Aggregated Policy Gradient for Stable-Baselines3."""
