@@ -1,0 +1,129 @@
+"""Mini-batch policy-gradient estimators of the paper (eqs. (7), (9)): G(PO)MDP and REINFORCE.
+
+Both estimators are weighted sums of per-step score vectors,
+
+    ∇̂L_m = (1/N_m) Σ_τ w_τ ∇log π(a_τ | s_τ; θ),
+
+with the per-step weight
+    G(PO)MDP:  w_τ = Σ_{t ≥ τ} γ^t ℓ_t   (loss-to-go, discounted from the episode's start),
+    REINFORCE: w_τ = Σ_t γ^t ℓ_t         (the whole episode's discounted loss),
+both sums running over τ's own episode only. That form lets one vectorised backward pass give every learner's
+gradient (and every episode's, for the variance estimate) at once: see :func:`batched_gradients`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+import torch as th
+from torch.func import vjp, vmap
+
+Estimator = Literal["gpomdp", "reinforce"]
+ESTIMATORS: tuple[str, ...] = ("gpomdp", "reinforce")
+
+
+def episode_ids(episode_starts: np.ndarray, rollout_complete: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Number the episodes of a rollout, column by column.
+
+    :param episode_starts: ``(n_steps, n_envs)``, 1 where a step is the first of an episode (row 0 must be all ones:
+        every rollout starts from a reset).
+    :param rollout_complete: ``(n_envs,)``, whether the last step of the rollout ended an episode.
+    :return: ``ids`` of shape ``(n_steps, n_envs)`` with the episode index of each step, ``-1`` for the steps of a
+        trailing unfinished episode (dropped: its horizon was cut by the rollout, not by the env), and ``n_episodes``
+        ``(n_envs,)``. A column with no complete episode keeps its unfinished one, so every learner has data.
+    """
+    starts = np.asarray(episode_starts, dtype=bool)
+    if not starts[0].all():
+        raise ValueError("every rollout must start with an episode start (episode_starts[0] must be all ones)")
+    ids = np.cumsum(starts, axis=0) - 1
+    n_started = ids[-1] + 1
+    complete = np.asarray(rollout_complete, dtype=bool)
+    n_episodes = np.where(complete, n_started, n_started - 1)
+    keep_partial = n_episodes == 0
+    drop = (ids == (n_started - 1)[None, :]) & ~complete[None, :] & ~keep_partial[None, :]
+    ids = np.where(drop, -1, ids)
+    return ids, np.maximum(n_episodes, 1)
+
+
+def score_weights(losses: np.ndarray, ids: np.ndarray, gamma: float, estimator: Estimator) -> np.ndarray:
+    """Per-step weights ``w_τ`` of the score vectors (module docstring), zero on dropped steps.
+
+    :param losses: ``(n_steps, n_envs)`` per-step losses ℓ_t (the negative rewards).
+    :param ids: episode ids from :func:`episode_ids`.
+    :param gamma: discount γ; the exponent of γ counts from each episode's first step.
+    :param estimator: ``"gpomdp"`` or ``"reinforce"``.
+    """
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator={estimator!r} is not supported; allowed: {ESTIMATORS}")
+    starts = np.zeros(ids.shape, dtype=bool)
+    starts[0] = True
+    starts[1:] = ids[1:] != ids[:-1]
+    n_steps = ids.shape[0]
+    t = np.arange(n_steps)[:, None]
+    first = np.maximum.accumulate(np.where(starts, t, 0), axis=0)  # first step of each step's episode
+    # first step of the NEXT episode (n_steps when none): reverse running minimum over later starts
+    later = np.where(starts, t, n_steps)
+    next_first = np.minimum.accumulate(np.vstack([later[1:], np.full((1, ids.shape[1]), n_steps)])[::-1], axis=0)[::-1]
+    discounted = np.where(ids >= 0, losses * gamma ** (t - first), 0.0)
+    # to_go[τ] = Σ_{t ≥ τ} discounted[t] over the whole column; an episode's sums are differences of it
+    to_go = np.vstack([np.cumsum(discounted[::-1], axis=0)[::-1], np.zeros((1, ids.shape[1]))])
+    cols = np.arange(ids.shape[1])[None, :]
+    head = first if estimator == "reinforce" else np.broadcast_to(t, ids.shape)
+    weights = to_go[head, cols] - to_go[next_first, cols]
+    return np.where(ids >= 0, weights, 0.0)
+
+
+LogProbFn = Callable[[dict[str, th.Tensor], th.Tensor, th.Tensor], th.Tensor]
+
+
+def batched_gradients(
+    log_prob: LogProbFn,
+    params: dict[str, th.Tensor],
+    observations: th.Tensor,
+    actions: th.Tensor,
+    weights: th.Tensor,
+) -> th.Tensor:
+    """Gradients ``G[g, k] = ∇_θ Σ_τ weights[g, k, τ] log π(actions[g, τ] | observations[g, τ]; θ)``, batched.
+
+    One forward pass per group ``g`` (a learner's rollout, or a copy of a shared env), and one batched backward
+    pass per weighting ``k`` (``k`` = the learner itself, its episodes, or the agents whose losses weigh a shared
+    rollout), all under ``torch.func.vmap``: no Python loop over learners.
+
+    :param log_prob: ``log_prob(params, obs, actions) -> (L,)`` log-probabilities, a pure function of ``params``.
+    :param params: the policy parameters θ, by name.
+    :param observations: ``(G, L, *obs_shape)``.
+    :param actions: ``(G, L, *action_shape)``.
+    :param weights: ``(G, K, L)``.
+    :return: ``(G, K, P)``, the flattened gradients in the order of ``params``.
+    """
+
+    def per_group(obs: th.Tensor, act: th.Tensor, w: th.Tensor) -> th.Tensor:
+        logp, pullback = vjp(lambda p: log_prob(p, obs, act), params)
+        grads = vmap(pullback)(w)[0]
+        return th.cat([grads[name].reshape(w.shape[0], -1) for name in params], dim=1)
+
+    return vmap(per_group)(observations, actions, weights)
+
+
+def loop_gradients(
+    log_prob: LogProbFn,
+    params: dict[str, th.Tensor],
+    observations: th.Tensor,
+    actions: th.Tensor,
+    weights: th.Tensor,
+) -> th.Tensor:
+    """Reference for :func:`batched_gradients`: one autograd backward per group and weighting, in Python loops."""
+    names = list(params)
+    out = []
+    for g in range(observations.shape[0]):
+        row = []
+        for k in range(weights.shape[1]):
+            leaves = {n: p.detach().clone().requires_grad_(True) for n, p in params.items()}
+            objective = (weights[g, k] * log_prob(leaves, observations[g], actions[g])).sum()
+            grads = th.autograd.grad(objective, [leaves[n] for n in names], allow_unused=True)
+            row.append(th.cat([(gr if gr is not None else th.zeros_like(leaves[n])).reshape(-1)
+                               for n, gr in zip(names, grads, strict=True)]))
+        out.append(th.stack(row))
+    return th.stack(out)

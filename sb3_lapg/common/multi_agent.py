@@ -1,0 +1,101 @@
+"""The multi-agent collaborative setting (paper eq. (3)): learners are the agents of shared environments."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_lapg.common.estimators import Estimator, episode_ids, score_weights
+from sb3_lapg.common.policies import MultiAgentPolicy
+from sb3_lapg.common.settings import _CRITIC_PREFIXES, LearnerBatch, _actions_for_log_prob
+
+
+def is_agent_grouped(env: VecEnv) -> bool:
+    """Whether ``env`` (or the VecEnv it wraps) has agent sub-envs laid out as ``copy × n_agents + agent``."""
+    try:
+        n_agents, n_copies = env.n_agents, env.n_copies
+    except AttributeError:
+        return False
+    return isinstance(n_agents, (int, np.integer)) and n_agents * n_copies == env.num_envs
+
+
+class MultiAgentSetting:
+    """Learner m = agent m. A group is one copy of the shared environment; its joint samples are weighted by every
+    agent's own losses, so learner m's gradient is ∇ Σ_τ w^m_τ Σ_j log π_j(a_{j,τ}|s_τ; θ_j)."""
+
+    name = "multi_agent"
+
+    def __init__(self, env: VecEnv, policy: BasePolicy) -> None:
+        if not isinstance(policy, MultiAgentPolicy):
+            raise ValueError(
+                f"the multi-agent setting needs policy='MultiAgentPolicy' (the joint policy Π_j π_j); got "
+                f"{type(policy).__name__}. For independent copies use setting='parallel'."
+            )
+        if policy.n_agents != env.n_agents:
+            raise ValueError(f"MultiAgentPolicy has n_agents={policy.n_agents}, the env has n_agents={env.n_agents}")
+        self.n_agents = int(env.n_agents)
+        self.n_copies = int(env.n_copies)
+        self.n_learners = self.n_agents
+
+    @staticmethod
+    def actor_parameter_names(policy: BasePolicy) -> list[str]:
+        return [
+            name for name, _ in policy.named_parameters()
+            if not any(name.startswith(p) or f".{p}" in name for p in _CRITIC_PREFIXES)
+        ]
+
+    @staticmethod
+    def log_prob(policy: MultiAgentPolicy, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return policy.joint_log_prob(obs, actions)
+
+    def _by_copy(self, array: np.ndarray) -> np.ndarray:
+        """``(n_steps, copies × N, ...)`` → ``(n_steps, copies, N, ...)``."""
+        return array.reshape(array.shape[0], self.n_copies, self.n_agents, *array.shape[2:])
+
+    def learner_batch(
+        self,
+        buffer: RolloutBuffer,
+        last_dones: np.ndarray,
+        gamma: float,
+        estimator: Estimator,
+        per_episode: bool,
+    ) -> LearnerBatch:
+        starts = self._by_copy(buffer.episode_starts)
+        if not (starts == starts[:, :, :1]).all():
+            raise ValueError("the agents of one copy must start and end their episodes together")
+        ids, copy_episodes = episode_ids(starts[:, :, 0], self._by_copy(np.asarray(last_dones))[:, 0])  # (n, B)
+        rewards = self._by_copy(buffer.rewards)  # (n, B, N)
+        # w^m_τ of every agent m on every copy's joint samples: (n, B, M)
+        step_weights = np.stack(
+            [score_weights(-rewards[:, :, m], ids, gamma, estimator) for m in range(self.n_agents)], axis=-1
+        )
+        n_episodes = np.full(self.n_agents, copy_episodes.sum())
+        kept = np.where((ids >= 0)[:, :, None], rewards, 0.0)
+        mean_return = float((kept.sum(axis=(0, 1)) / n_episodes).mean())
+        agents = np.arange(self.n_agents)
+        if per_episode:
+            episodes = np.arange(int(ids.max()) + 1)
+            is_episode = ids.T[:, None, :] == episodes[None, :, None]  # (B, E, n)
+            weights = step_weights.transpose(1, 2, 0)[:, :, None, :] * is_episode[:, None, :, :]  # (B, M, E, n)
+            weights = weights.reshape(self.n_copies, self.n_agents * len(episodes), -1)
+            valid = episodes[None, :] < copy_episodes[:, None]  # (B, E)
+            owner = np.where(valid[:, None, :], agents[None, :, None], -1).reshape(self.n_copies, -1)
+        else:
+            weights = step_weights.transpose(1, 2, 0)  # (B, M, n)
+            owner = np.broadcast_to(agents, (self.n_copies, self.n_agents)).copy()
+        device = buffer.device
+        obs = self._by_copy(buffer.observations).swapaxes(0, 1)  # (B, n, N, ...)
+        actions = _actions_for_log_prob(buffer.actions, buffer.action_space, "cpu").numpy()
+        actions = self._by_copy(actions).swapaxes(0, 1)
+        return LearnerBatch(
+            observations=th.as_tensor(obs, device=device),
+            actions=th.as_tensor(actions, device=device),
+            weights=th.as_tensor(weights, dtype=th.float32, device=device),
+            owner=owner,
+            n_episodes=n_episodes,
+            per_episode=per_episode,
+            mean_return=mean_return,
+        )

@@ -1,0 +1,142 @@
+"""The two distributed-RL settings of the paper (Section II-A): who the learners are, and what data each uses.
+
+* parallel RL: learner m is sub-env m of the VecEnv; it solves its own copy of the MDP with its own loss ℓ_m and
+  initial-state distribution ρ_m, under the common policy π(a|s; θ).
+* multi-agent collaborative RL (eq. (3)): the learners are the agents of shared environments (an agent-grouped VecEnv
+  such as :class:`~sb3_lapg.wrappers.AgentVecEnv`, sub-env index = copy × N + agent); the joint policy is
+  π(a|s; θ) = Π_j π_j(a_j|s; θ_j) and learner m's gradient weighs the JOINT score Σ_j ∇log π_j(a_j|s; θ_j) by its
+  own loss ℓ_m, so it has non-zero blocks for every agent's parameters.
+
+A setting turns SB3's rollout buffer into a :class:`LearnerBatch`: groups of time-ordered samples and the weights
+that make each learner's (or each episode's) gradient a weighted score sum, see
+:func:`~sb3_lapg.common.estimators.batched_gradients`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_lapg.common.estimators import Estimator, episode_ids, score_weights
+
+SETTINGS = ("auto", "parallel", "multi_agent")
+_CRITIC_PREFIXES = ("value_net.", "mlp_extractor.value_net.", "vf_features_extractor.")
+
+
+@dataclass
+class LearnerBatch:
+    """One iteration's data, arranged for :func:`~sb3_lapg.common.estimators.batched_gradients`.
+
+    :param observations: ``(G, L, ...)`` time-ordered samples of G groups.
+    :param actions: ``(G, L, ...)``.
+    :param weights: ``(G, K, L)`` per-step weights w_τ, not yet divided by N_m.
+    :param owner: ``(G, K)`` learner of each weighting (``-1``: padding).
+    :param n_episodes: ``(M,)`` N_m, the number of episodes of each learner.
+    :param per_episode: whether each weighting is one episode (needed for the variance estimate).
+    :param mean_return: mean over learners of the mean undiscounted episode return each learner saw.
+    """
+
+    observations: th.Tensor | dict[str, th.Tensor]
+    actions: th.Tensor
+    weights: th.Tensor
+    owner: np.ndarray
+    n_episodes: np.ndarray
+    per_episode: bool
+    mean_return: float
+
+
+def _actions_for_log_prob(actions: np.ndarray, action_space: spaces.Space, device: th.device) -> th.Tensor:
+    """SB3 stores Discrete actions as a trailing float column; its distributions want integer indices."""
+    tensor = th.as_tensor(actions, device=device)
+    if isinstance(action_space, spaces.Discrete):
+        return tensor.long().squeeze(-1)
+    if isinstance(action_space, spaces.MultiDiscrete):
+        return tensor.long()
+    return tensor.float()
+
+
+def _group_first(array: np.ndarray | dict[str, np.ndarray], device: th.device) -> th.Tensor | dict[str, th.Tensor]:
+    """``(n_steps, n_envs, ...)`` → ``(n_envs, n_steps, ...)`` tensor (each dict entry for Dict observations)."""
+    if isinstance(array, dict):
+        return {key: th.as_tensor(np.swapaxes(value, 0, 1), device=device) for key, value in array.items()}
+    return th.as_tensor(np.swapaxes(array, 0, 1), device=device)
+
+
+class ParallelSetting:
+    """Parallel RL: learner m = sub-env m, the common policy's log-probability of its own actions."""
+
+    name = "parallel"
+
+    def __init__(self, env: VecEnv) -> None:
+        self.n_learners = env.num_envs
+
+    @staticmethod
+    def actor_parameter_names(policy: BasePolicy) -> list[str]:
+        """θ: the parameters the action distribution depends on (an SB3 policy's critic is left out)."""
+        return [name for name, _ in policy.named_parameters() if not name.startswith(_CRITIC_PREFIXES)]
+
+    @staticmethod
+    def log_prob(policy: ActorCriticPolicy, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return policy.get_distribution(obs).log_prob(actions)
+
+    def learner_batch(
+        self,
+        buffer: RolloutBuffer,
+        last_dones: np.ndarray,
+        gamma: float,
+        estimator: Estimator,
+        per_episode: bool,
+    ) -> LearnerBatch:
+        ids, n_episodes = episode_ids(buffer.episode_starts, last_dones)
+        step_weights = score_weights(-buffer.rewards, ids, gamma, estimator)  # loss ℓ = −reward
+        returns = _mean_episode_returns(buffer.rewards, ids, n_episodes)
+        learners = np.arange(self.n_learners)
+        if per_episode:
+            episodes = np.arange(int(ids.max()) + 1)
+            weights = step_weights.T[:, None, :] * (ids.T[:, None, :] == episodes[None, :, None])
+            owner = np.where(episodes[None, :] < n_episodes[:, None], learners[:, None], -1)
+        else:
+            weights = step_weights.T[:, None, :]
+            owner = learners[:, None]
+        device = buffer.device
+        return LearnerBatch(
+            observations=_group_first(buffer.observations, device),
+            actions=_group_first(_actions_for_log_prob(buffer.actions, buffer.action_space, "cpu").numpy(), device),
+            weights=th.as_tensor(weights, dtype=th.float32, device=device),
+            owner=owner,
+            n_episodes=n_episodes,
+            per_episode=per_episode,
+            mean_return=float(returns.mean()),
+        )
+
+
+def _mean_episode_returns(rewards: np.ndarray, ids: np.ndarray, n_episodes: np.ndarray) -> np.ndarray:
+    """``(n_envs,)`` mean undiscounted return over each column's kept episodes."""
+    return np.where(ids >= 0, rewards, 0.0).sum(axis=0) / n_episodes
+
+
+def make_setting(setting: str, env: VecEnv, policy: BasePolicy) -> Any:
+    """Resolve ``setting`` ("auto", "parallel" or "multi_agent") for ``env`` and ``policy``."""
+    if setting not in SETTINGS:
+        raise ValueError(f"setting={setting!r} is invalid: allowed values are {SETTINGS}")
+    from sb3_lapg.common.multi_agent import MultiAgentSetting, is_agent_grouped
+
+    grouped = is_agent_grouped(env)
+    if setting == "auto":
+        setting = "multi_agent" if grouped else "parallel"
+    if setting == "parallel":
+        return ParallelSetting(env)
+    if not grouped:
+        raise ValueError(
+            "setting='multi_agent' needs an agent-grouped VecEnv whose sub-envs are the agents of shared "
+            "environments (sb3_lapg.wrappers.AgentVecEnv or cooperative_navigation_v0.agent_vec_env); "
+            f"got {type(env).__name__} without 'agent_index'/'copy_index'"
+        )
+    return MultiAgentSetting(env, policy)

@@ -1,0 +1,48 @@
+"""Distributed policy gradient (Algorithm 1 of the paper): every learner uploads at every iteration."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sb3_lapg.common.distributed_pg import DistributedPolicyGradient
+from sb3_lapg.common.rules import AlwaysUpload
+
+
+class DistPG(DistributedPolicyGradient):
+    """Plain distributed policy gradient, the baseline of the LAPG paper (Algorithm 1, eq. (10)).
+
+    Paper: T. Chen, K. Zhang, G. B. Giannakis, T. Başar, "Communication-Efficient Policy Gradient Methods for
+    Distributed Reinforcement Learning", IEEE Transactions on Control of Network Systems, 2021 (arXiv:1812.03239).
+
+    At iteration k the controller broadcasts θ^k, every learner m computes and uploads its mini-batch gradient
+    ∇̂_m = ∇̂_{N,T} L_m(θ^k) (eq. (9)), and θ^{k+1} = θ^k − α Σ_m ∇̂_m. It is :class:`~sb3_lapg.LAPG` with a rule
+    that always uploads, so both share every other piece of machinery.
+
+    Paper symbols ↔ arguments: M = number of learners; α = ``learning_rate``; N·T = ``n_steps``; γ = ``gamma``.
+
+    :param policy: the policy model (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``,
+        ``"MultiAgentPolicy"``, or a class)
+    :param env: the environment: a VecEnv whose sub-envs are the learners, or a registered env id (then ``n_envs``
+        copies are made with ``make_vec_env``)
+    :param learning_rate: the stepsize α (a float or a schedule of the remaining progress)
+    :param n_steps: steps per learner per iteration, N·T (see :class:`~sb3_lapg.LAPG`)
+    :param gamma: the discount factor γ of the losses
+    :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
+    :param setting: ``"auto"``, ``"parallel"`` or ``"multi_agent"`` (see :class:`~sb3_lapg.LAPG`)
+    :param n_envs: number of learners M when ``env`` is an env id (default 5)
+    :param stats_window_size: window size for the rollout logging (episodes)
+    :param tensorboard_log: the log location for TensorBoard (if None, no logging)
+    :param policy_kwargs: additional arguments for the policy; the default optimizer is heavy-ball SGD with
+        momentum 0.6, overridden by ``optimizer_class``/``optimizer_kwargs``
+    :param verbose: verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: seed for the pseudo random generators
+    :param device: device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    def _make_rule(self) -> AlwaysUpload:
+        return AlwaysUpload(self.n_learners)
+
+    def learn(self, total_timesteps: int, callback: Any = None, log_interval: int = 1, tb_log_name: str = "DistPG",
+              reset_num_timesteps: bool = True, progress_bar: bool = False) -> DistPG:
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)

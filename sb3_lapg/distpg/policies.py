@@ -1,0 +1,5 @@
+"""Policy aliases of DistPG: the same as LAPG's."""
+
+from sb3_lapg.lapg.policies import CnnPolicy, MlpPolicy, MultiAgentPolicy, MultiInputPolicy
+
+__all__ = ["CnnPolicy", "MlpPolicy", "MultiAgentPolicy", "MultiInputPolicy"]

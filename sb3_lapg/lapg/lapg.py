@@ -1,0 +1,123 @@
+"""LAPG: Lazily Aggregated Policy Gradient (Algorithm 2 of the paper)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+
+from sb3_lapg.common.distributed_pg import DistributedPolicyGradient
+from sb3_lapg.common.estimators import Estimator
+from sb3_lapg.common.rules import LAPGCondition, validate_rule_args
+
+
+class LAPG(DistributedPolicyGradient):
+    """Lazily Aggregated Policy Gradient.
+
+    Paper: T. Chen, K. Zhang, G. B. Giannakis, T. Başar, "Communication-Efficient Policy Gradient Methods for
+    Distributed Reinforcement Learning", IEEE Transactions on Control of Network Systems, 2021 (arXiv:1812.03239).
+
+    A controller and M learners. At iteration k every learner m computes its mini-batch policy gradient
+    ∇̂_m = ∇̂_{N,T} L_m(θ^k) of its own discounted loss L_m (eq. (9)), and uploads the innovation
+    δ∇_m^k = ∇̂_m − ∇̂_m(θ̂_m^{k−1}) only when the LAPG condition (eq. (15)) holds:
+
+        ‖δ∇_m^k‖² ≥ ξ/(α²M²) Σ_{d=1..D} ‖θ^{k+1−d} − θ^{k−d}‖² + c_σ σ²_m.
+
+    The controller steps along the lagged aggregate, θ^{k+1} = θ^k − α Σ_m ∇̂_m(θ̂_m^k) (eqs. (11)–(12)), reusing
+    the stale gradients of the learners that stayed silent. Every learner uploads at the first iteration.
+    Learners are the sub-envs of the VecEnv (parallel RL) or, with an agent-grouped VecEnv and
+    ``"MultiAgentPolicy"``, the agents (multi-agent RL, eq. (3)). Uploads are recorded in ``model.communication``.
+
+    Paper symbols ↔ arguments: M = number of learners (``model.n_learners``); α = ``learning_rate``;
+    N·T = ``n_steps`` (N episodes of at most T steps; T is the env's time limit); γ = ``gamma``; D = ``D``;
+    ξ = ``xi``; σ²_m = ``sigma2``; c_σ (the constant 6 of eq. (15)) = ``sigma2_coef``; ℓ_m = −(learner m's reward).
+
+    :param policy: the policy model (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``,
+        ``"MultiAgentPolicy"``, or a class)
+    :param env: the environment: a VecEnv whose sub-envs are the learners, or a registered env id (then ``n_envs``
+        copies are made with ``make_vec_env``)
+    :param learning_rate: the stepsize α (a float or a schedule of the remaining progress)
+    :param n_steps: steps per learner per iteration, N·T; a trailing episode cut by the rollout is dropped
+        (kept only when it is a learner's only episode), so choose a multiple of the episode length T
+    :param gamma: the discount factor γ of the losses
+    :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
+    :param D: D, the number of past parameter differences in the LAPG condition
+    :param xi: ξ, the weight of the parameter-movement term; ``None`` means 1/D (the paper's choice)
+    :param sigma2: σ²_m: a number used for every learner, or ``"batch"`` for an on-the-fly estimate of the variance
+        of each learner's mini-batch mean from its per-episode gradients (the paper's literal rule; costs one
+        backward pass per episode). The default 0 is the LAG rule: see ``docs/benchmarks.md`` for why
+    :param sigma2_coef: c_σ, the coefficient of σ²_m (6 in the paper)
+    :param setting: ``"auto"`` (multi-agent for an agent-grouped VecEnv, else parallel), ``"parallel"`` or
+        ``"multi_agent"``
+    :param n_envs: number of learners M when ``env`` is an env id (default 5)
+    :param stats_window_size: window size for the rollout logging (episodes)
+    :param tensorboard_log: the log location for TensorBoard (if None, no logging)
+    :param policy_kwargs: additional arguments for the policy; the default optimizer is heavy-ball SGD with
+        momentum 0.6 (the paper's Section V), overridden by ``optimizer_class``/``optimizer_kwargs``
+    :param verbose: verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: seed for the pseudo random generators
+    :param device: device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 0.01,
+        n_steps: int = 200,
+        gamma: float = 0.99,
+        estimator: Estimator = "gpomdp",
+        D: int = 10,
+        xi: float | None = None,
+        sigma2: float | str = 0.0,
+        sigma2_coef: float = 6.0,
+        setting: str = "auto",
+        n_envs: int | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        validate_rule_args(D, 0.0 if xi is None else xi, sigma2, sigma2_coef)
+        self.D = D
+        self.xi = 1.0 / D if xi is None else float(xi)
+        self.sigma2 = sigma2
+        self.sigma2_coef = sigma2_coef
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            gamma=gamma,
+            estimator=estimator,
+            setting=setting,
+            n_envs=n_envs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+
+    @property
+    def _per_episode_gradients(self) -> bool:
+        return self.sigma2 == "batch"
+
+    def _make_rule(self) -> LAPGCondition:
+        return LAPGCondition(self.n_learners, D=self.D, xi=self.xi, sigma2_coef=self.sigma2_coef)
+
+    def _variance(self, estimated: np.ndarray) -> np.ndarray:
+        return estimated if self.sigma2 == "batch" else np.full(self.n_learners, float(self.sigma2))
+
+    def learn(self, total_timesteps: int, callback: Any = None, log_interval: int = 1, tb_log_name: str = "LAPG",
+              reset_num_timesteps: bool = True, progress_bar: bool = False) -> LAPG:
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)

@@ -1,0 +1,11 @@
+"""Policy aliases of LAPG (SB3's actor-critic policies; the critic is unused by the critic-free estimators)."""
+
+from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy, MultiInputActorCriticPolicy
+
+from sb3_lapg.common.policies import MultiAgentPolicy
+
+MlpPolicy = ActorCriticPolicy
+CnnPolicy = ActorCriticCnnPolicy
+MultiInputPolicy = MultiInputActorCriticPolicy
+
+__all__ = ["CnnPolicy", "MlpPolicy", "MultiAgentPolicy", "MultiInputPolicy"]
