@@ -1,0 +1,281 @@
+"""Turn PettingZoo ParallelEnv copies into one SB3 VecEnv whose sub-environments are the agents.
+
+A SuperSuit-free, numpy-only replacement for ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1`` that keeps
+what that route loses: ``terminal_observation`` and ``TimeLimit.truncated`` in the infos, working ``seed()``,
+``get_attr`` / ``set_attr`` / ``env_method``, same-step auto-reset and Monitor-style ``episode`` infos.
+
+Sub-environment ``i`` is agent ``i % n_agents`` of copy ``i // n_agents``. The module knows nothing about
+learning algorithms; it only imports numpy, Gymnasium, PettingZoo and Stable-Baselines3.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+
+class AgentGroupingMixin:
+    """Copy / agent bookkeeping shared by :class:`AgentVecEnv` and the vectorised fast path.
+
+    Sub-environment ``i`` is agent ``agent_index[i]`` of copy ``copy_index[i]``, with ``i = copy * n_agents + agent``.
+
+    :ivar n_copies: number of independent copies (worlds).
+    :ivar n_agents: agents per copy.
+    :ivar agents: the agent names, in sub-environment order within a copy.
+    :ivar copy_index: ``(num_envs,)`` int array, the copy of each sub-environment.
+    :ivar agent_index: ``(num_envs,)`` int array, the agent (position in :attr:`agents`) of each sub-environment.
+    """
+
+    num_envs: int
+    _seeds: list[int | None]
+    _options: list[dict[str, Any]]
+
+    def _init_grouping(self, n_copies: int, agents: Sequence[str]) -> None:
+        self.n_copies = int(n_copies)
+        self.agents = list(agents)
+        self.n_agents = len(self.agents)
+        self.copy_index = np.repeat(np.arange(self.n_copies), self.n_agents)
+        self.agent_index = np.tile(np.arange(self.n_agents), self.n_copies)
+
+    def copy_of(self, i: int) -> int:
+        """The copy that sub-environment ``i`` belongs to."""
+        return int(self.copy_index[i])
+
+    def agent_of(self, i: int) -> int:
+        """The agent number (position in :attr:`agents`) of sub-environment ``i``."""
+        return int(self.agent_index[i])
+
+    def env_index(self, copy: int, agent: int | str) -> int:
+        """Sub-environment index of ``agent`` (number or name) in ``copy``."""
+        a = self.agents.index(agent) if isinstance(agent, str) else int(agent)
+        if not (0 <= copy < self.n_copies and 0 <= a < self.n_agents):
+            raise ValueError(
+                f"(copy, agent) must be in [0, {self.n_copies}) x [0, {self.n_agents}), got {(copy, agent)!r}"
+            )
+        return copy * self.n_agents + a
+
+    def indices_of_copy(self, copy: int) -> np.ndarray:
+        """Sub-environment indices of all agents of ``copy``."""
+        return np.flatnonzero(self.copy_index == copy)
+
+    def indices_of_agent(self, agent: int | str) -> np.ndarray:
+        """Sub-environment indices of ``agent`` (number or name) in every copy."""
+        a = self.agents.index(agent) if isinstance(agent, str) else int(agent)
+        return np.flatnonzero(self.agent_index == a)
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed copy ``c`` with ``seed + c`` at the next :meth:`reset` (agents of a copy share their world's seed).
+
+        :return: the seed of every sub-environment (its copy's seed).
+        """
+        if seed is None:
+            # the global legacy generator, exactly as VecEnv.seed, so that SB3's set_random_seed makes it reproducible
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))  # noqa: NPY002
+        self._seeds = [seed + int(c) for c in self.copy_index]
+        return self._seeds
+
+    def _copy_seeds(self) -> list[int | None]:
+        return [self._seeds[c * self.n_agents] for c in range(self.n_copies)]
+
+    def _copy_options(self) -> list[dict[str, Any]]:
+        """Reset options per copy; the agents of one copy must agree (or leave theirs empty)."""
+        per_copy = []
+        for c in range(self.n_copies):
+            chosen = [o for o in self._options[c * self.n_agents : (c + 1) * self.n_agents] if o]
+            if any(o != chosen[0] for o in chosen[1:]):
+                raise ValueError(
+                    f"set_options gave different options to the agents of copy {c}: {chosen!r}; "
+                    "all agents of a copy share one world, so give them the same options (or empty ones)"
+                )
+            per_copy.append(dict(chosen[0]) if chosen else {})
+        return per_copy
+
+    def _distinct_copies(self, indices: VecEnvIndices) -> tuple[list[int], list[int]]:
+        """Sub-environment indices and the distinct copies they touch (in first-seen order)."""
+        if indices is None:
+            idx = list(range(self.num_envs))
+        elif isinstance(indices, (int, np.integer)):
+            idx = [int(indices)]
+        else:
+            idx = [int(i) for i in indices]
+        copies = list(dict.fromkeys(int(self.copy_index[i]) for i in idx))
+        return idx, copies
+
+
+class AgentVecEnv(AgentGroupingMixin, VecEnv):
+    """SB3 VecEnv over the agents of several PettingZoo ParallelEnv copies.
+
+    - all agents of all copies must share one observation space and one action space (else ValueError);
+    - every agent acts every step; a copy's episode ends when all its agents are terminated or truncated, and they
+      must end on the same step (else RuntimeError); the copy is then reset on that same step;
+    - infos of every sub-environment carry the ParallelEnv's per-agent info plus ``TimeLimit.truncated``
+      (truncated and not terminated); at an episode end also ``terminal_observation`` and
+      ``episode = {"r": agent's return, "l": length, "t": seconds since creation}`` as SB3's Monitor writes;
+    - ``seed(s)``: copy ``c`` is reset with seed ``s + c`` at the next :meth:`reset`;
+      ``set_options``: the options of a copy's agents (which must agree) are passed to that copy's next reset;
+    - ``get_attr`` / ``set_attr`` / ``env_method`` act on the copy a sub-environment belongs to (a method or
+      assignment runs once per distinct copy; results are returned per requested index);
+    - ``env_is_wrapped(Monitor)`` is True because the episode statistics are recorded here; other wrapper classes
+      are looked up along the copies' ``.env`` / ``.aec_env`` chains.
+
+    :param envs: ParallelEnv instances or zero-argument functions returning them (one per copy).
+    """
+
+    def __init__(self, envs: Sequence[ParallelEnv | Callable[[], ParallelEnv]]) -> None:
+        if isinstance(envs, ParallelEnv) or not isinstance(envs, Sequence) or len(envs) == 0:
+            raise ValueError(f"envs must be a non-empty sequence of ParallelEnv instances or factories, got {envs!r}")
+        self.envs: list[ParallelEnv] = [e if isinstance(e, ParallelEnv) else e() for e in envs]
+        if len({id(e.unwrapped) for e in self.envs}) != len(self.envs):
+            raise ValueError("envs must be distinct ParallelEnv instances (one per copy); an instance was given twice")
+        agents = list(self.envs[0].possible_agents)
+        for c, env in enumerate(self.envs):
+            if list(env.possible_agents) != agents:
+                raise ValueError(
+                    f"all copies must have the same possible_agents; copy 0 has {agents}, "
+                    f"copy {c} has {env.possible_agents}"
+                )
+        obs_space = self.envs[0].observation_space(agents[0])
+        act_space = self.envs[0].action_space(agents[0])
+        for c, env in enumerate(self.envs):
+            for a in agents:
+                if env.observation_space(a) != obs_space or env.action_space(a) != act_space:
+                    raise ValueError(
+                        "all agents must share one observation space and one action space; "
+                        f"{agents[0]} of copy 0 has {obs_space} / {act_space}, {a} of copy {c} has "
+                        f"{env.observation_space(a)} / {env.action_space(a)}"
+                    )
+        if not isinstance(obs_space, spaces.Box):
+            raise ValueError(f"the agents' observation space must be a gymnasium Box, got {obs_space}")
+        self._init_grouping(len(self.envs), agents)
+        self.num_envs = self.n_copies * self.n_agents  # VecEnv.__init__ calls get_attr, which needs it
+        super().__init__(self.n_copies * self.n_agents, obs_space, act_space)
+        self._buf_obs = np.zeros((self.num_envs, *obs_space.shape), dtype=obs_space.dtype)
+        self._ep_returns = np.zeros(self.num_envs)
+        self._ep_lengths = np.zeros(self.n_copies, dtype=np.int64)
+        self._t_start = time.time()
+        self._actions: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ core API
+    def reset(self) -> VecEnvObs:
+        """Reset every copy with the pending seeds / options (used once, as in DummyVecEnv)."""
+        seeds, options = self._copy_seeds(), self._copy_options()
+        for c in range(self.n_copies):
+            self._reset_copy(c, seeds[c], options[c])
+        self._reset_seeds()
+        self._reset_options()
+        return self._buf_obs.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Store the actions, one row per sub-environment."""
+        actions = np.asarray(actions)
+        if actions.shape[:1] != (self.num_envs,):
+            raise ValueError(f"actions must have leading dimension num_envs={self.num_envs}, got shape {actions.shape}")
+        self._actions = actions
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Step every copy; finished copies are reset on the same step."""
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        actions, self._actions = self._actions, None
+        rewards = np.zeros(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        n = self.n_agents
+        for c, env in enumerate(self.envs):
+            base = c * n
+            joint = {a: actions[base + j] for j, a in enumerate(self.agents)}
+            obs, rew, term, trunc, info = env.step(joint)
+            ended = [bool(term.get(a, False) or trunc.get(a, False)) for a in self.agents]
+            if any(ended) and not all(ended):
+                raise RuntimeError(
+                    f"agents of copy {c} ended their episodes on different steps "
+                    f"({dict(zip(self.agents, ended, strict=True))}); "
+                    "AgentVecEnv needs all agents of a copy to end together"
+                )
+            self._ep_lengths[c] += 1
+            for j, a in enumerate(self.agents):
+                i = base + j
+                r = float(rew[a])
+                rewards[i] = r
+                self._ep_returns[i] += r
+                self._buf_obs[i] = obs[a]
+                infos[i] = dict(info.get(a, {}))
+                infos[i]["TimeLimit.truncated"] = bool(trunc.get(a, False) and not term.get(a, False))
+            if ended[0]:
+                t = round(time.time() - self._t_start, 6)
+                for j, a in enumerate(self.agents):
+                    i = base + j
+                    dones[i] = True
+                    infos[i]["terminal_observation"] = np.array(obs[a], dtype=self.observation_space.dtype)
+                    ret, length = round(float(self._ep_returns[i]), 6), int(self._ep_lengths[c])
+                    infos[i]["episode"] = {"r": ret, "l": length, "t": t}
+                self._reset_copy(c, None, None)
+        return self._buf_obs.copy(), rewards, dones, infos
+
+    def _reset_copy(self, c: int, seed: int | None, options: dict[str, Any] | None) -> None:
+        obs, infos = self.envs[c].reset(seed=seed, options=options or None)
+        missing = [a for a in self.agents if a not in obs]
+        if missing:
+            raise RuntimeError(f"copy {c} returned no reset observation for agents {missing}")
+        for j, a in enumerate(self.agents):
+            i = c * self.n_agents + j
+            self._buf_obs[i] = obs[a]
+            self.reset_infos[i] = dict(infos.get(a, {})) if isinstance(infos, dict) else {}
+            self._ep_returns[i] = 0.0
+        self._ep_lengths[c] = 0
+
+    def close(self) -> None:
+        """Close every copy."""
+        for env in self.envs:
+            env.close()
+
+    # ------------------------------------------------------------------ attribute access
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """``getattr`` on the copy of every requested sub-environment."""
+        idx, _ = self._distinct_copies(indices)
+        return [getattr(self.envs[self.copy_of(i)], attr_name) for i in idx]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """``setattr`` once on every copy the requested sub-environments belong to."""
+        _, copies = self._distinct_copies(indices)
+        for c in copies:
+            setattr(self.envs[c], attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        """Call a method once per distinct copy; the result is repeated for each requested index of that copy."""
+        idx, copies = self._distinct_copies(indices)
+        results = {c: getattr(self.envs[c], method_name)(*method_args, **method_kwargs) for c in copies}
+        return [results[self.copy_of(i)] for i in idx]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        """True for SB3's Monitor (statistics are recorded here), else whether a copy's wrapper chain has the class."""
+        idx, _ = self._distinct_copies(indices)
+        if wrapper_class is Monitor:
+            return [True] * len(idx)
+        return [_chain_has(self.envs[self.copy_of(i)], wrapper_class) for i in idx]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """Each sub-environment's copy rendered (``render_mode="rgb_array"`` copies only)."""
+        if self.render_mode != "rgb_array":
+            warnings.warn(f"render_mode is {self.render_mode}, but get_images needs 'rgb_array'.", stacklevel=2)
+            return [None] * self.num_envs
+        images = [env.render() for env in self.envs]
+        return [images[c] for c in self.copy_index]
+
+
+def _chain_has(env: Any, wrapper_class: type) -> bool:
+    seen: set[int] = set()
+    while env is not None and id(env) not in seen:
+        if isinstance(env, wrapper_class):
+            return True
+        seen.add(id(env))
+        env = getattr(env, "env", None) or getattr(env, "aec_env", None)
+    return False
