@@ -349,8 +349,10 @@ def test_vec_env_equals_dummy_vec_env(continuous: bool, reward: str) -> None:
         _assert_infos_equal(infos, infos_ref)
     assert done_ref.dtype == done.dtype
     np.testing.assert_array_equal(venv.get_attr("spawn_low"), ref.get_attr("spawn_low"))
-    np.testing.assert_array_equal(venv.env_method("get_state", indices=[2])[0]["agent_pos"],
-                                  ref.env_method("get_state", indices=[2])[0]["agent_pos"])
+    np.testing.assert_array_equal(
+        venv.env_method("get_state", indices=[2])[0]["agent_pos"],
+        ref.env_method("get_state", indices=[2])[0]["agent_pos"],
+    )
     assert venv.env_is_wrapped(Monitor) == ref.env_is_wrapped(Monitor) == [True] * 4
     assert venv.env_is_wrapped(gym.wrappers.TimeLimit) == ref.env_is_wrapped(gym.wrappers.TimeLimit)
 

@@ -122,7 +122,9 @@ class AgentVecEnv(AgentGroupingMixin, VecEnv):
     - ``seed(s)``: copy ``c`` is reset with seed ``s + c`` at the next :meth:`reset`;
       ``set_options``: the options of a copy's agents (which must agree) are passed to that copy's next reset;
     - ``get_attr`` / ``set_attr`` / ``env_method`` act on the copy a sub-environment belongs to (a method or
-      assignment runs once per distinct copy; results are returned per requested index);
+      assignment runs once per distinct copy; results are returned per requested index); reads and method
+      look-ups go down the copy's wrapper chain to the first layer that has the name, assignments go to the
+      outermost layer;
     - ``env_is_wrapped(Monitor)`` is True because the episode statistics are recorded here; other wrapper classes
       are looked up along the copies' ``.env`` / ``.aec_env`` chains.
 
@@ -239,9 +241,9 @@ class AgentVecEnv(AgentGroupingMixin, VecEnv):
 
     # ------------------------------------------------------------------ attribute access
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """``getattr`` on the copy of every requested sub-environment."""
+        """Attribute of the copy of every requested sub-environment, looked up along its wrapper chain."""
         idx, _ = self._distinct_copies(indices)
-        return [getattr(self.envs[self.copy_of(i)], attr_name) for i in idx]
+        return [_chain_getattr(self.envs[self.copy_of(i)], attr_name) for i in idx]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         """``setattr`` once on every copy the requested sub-environments belong to."""
@@ -252,7 +254,7 @@ class AgentVecEnv(AgentGroupingMixin, VecEnv):
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         """Call a method once per distinct copy; the result is repeated for each requested index of that copy."""
         idx, copies = self._distinct_copies(indices)
-        results = {c: getattr(self.envs[c], method_name)(*method_args, **method_kwargs) for c in copies}
+        results = {c: _chain_getattr(self.envs[c], method_name)(*method_args, **method_kwargs) for c in copies}
         return [results[self.copy_of(i)] for i in idx]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
@@ -271,11 +273,23 @@ class AgentVecEnv(AgentGroupingMixin, VecEnv):
         return [images[c] for c in self.copy_index]
 
 
+def _chain(env: Any) -> list[Any]:
+    """The env, then what it wraps (``.env`` for PettingZoo wrappers, ``.aec_env`` for aec_to_parallel)."""
+    chain: list[Any] = []
+    while env is not None and all(env is not e for e in chain):
+        chain.append(env)
+        inner = getattr(env, "env", None)
+        env = inner if inner is not None else getattr(env, "aec_env", None)
+    return chain
+
+
 def _chain_has(env: Any, wrapper_class: type) -> bool:
-    seen: set[int] = set()
-    while env is not None and id(env) not in seen:
-        if isinstance(env, wrapper_class):
-            return True
-        seen.add(id(env))
-        env = getattr(env, "env", None) or getattr(env, "aec_env", None)
-    return False
+    return any(isinstance(e, wrapper_class) for e in _chain(env))
+
+
+def _chain_getattr(env: Any, name: str) -> Any:
+    """``getattr`` on the outermost layer that has ``name`` (as Gymnasium's ``get_wrapper_attr``)."""
+    for layer in _chain(env):
+        if hasattr(layer, name):
+            return getattr(layer, name)
+    raise AttributeError(f"{type(env).__name__} and the environments it wraps have no attribute {name!r}")
