@@ -7,6 +7,8 @@ exist. The arithmetic follows mpe2's expression order so that results agree to r
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
 
 #: Simulation time step (``World.dt``).
@@ -64,8 +66,15 @@ def pairwise_delta_dist(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ``(B, N, N)`` computed as mpe2 does (``sqrt(sum(square(delta)))``), so both are exactly symmetric.
     """
     delta = pos[:, :, None, :] - pos[:, None, :, :]
-    dist = np.sqrt(np.sum(np.square(delta), axis=-1))
+    dist = np.sqrt(np.square(delta).sum(axis=-1))
     return delta, dist
+
+
+@cache
+def _eye(n: int) -> np.ndarray:
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye
 
 
 def contact_forces(delta: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -82,11 +91,11 @@ def contact_forces(delta: np.ndarray, dist: np.ndarray) -> np.ndarray:
     n = dist.shape[-1]
     # The diagonal (an agent with itself) has delta == 0; a unit distance there makes its force exactly 0
     # instead of 0/0, while coincident distinct agents still give NaN as in mpe2.
-    safe_dist = dist + np.eye(n)
+    safe_dist = dist + _eye(n)
     k = CONTACT_MARGIN
     penetration = np.logaddexp(0.0, -(safe_dist - 2 * AGENT_SIZE) / k) * k
     force = CONTACT_FORCE * delta / safe_dist[..., None] * penetration[..., None]
-    return np.sum(force, axis=2)
+    return force.sum(axis=2)
 
 
 def integrate(pos: np.ndarray, vel: np.ndarray, force: np.ndarray) -> np.ndarray:

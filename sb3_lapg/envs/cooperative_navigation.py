@@ -254,19 +254,19 @@ class CooperativeNavigationCore:
     def collision_counts(self) -> np.ndarray:
         """``(B, N)`` number of OTHER agents closer than the sum of radii (strict ``<``, mpe2's ``is_collision``)."""
         _, dist = self._pair_geometry()
-        return np.sum((dist < 2 * phys.AGENT_SIZE) & self._offdiag, axis=-1)
+        return ((dist < 2 * phys.AGENT_SIZE) & self._offdiag).sum(axis=-1)
 
     def rewards(self) -> np.ndarray:
         """Per-agent rewards ``(B, N)`` of the current state (float64, multiplied by ``reward_coefs``)."""
         collisions = self.collision_counts()
         if self.reward_mode == "simple_spread":
             diff = self.agent_pos[:, :, None, :] - self.landmark_pos[:, None, :, :]
-            dist_al = np.sqrt(np.sum(np.square(diff), axis=-1))  # (B, agent, landmark)
-            global_rew = -np.sum(np.min(dist_al, axis=1), axis=-1)
+            dist_al = np.sqrt(np.square(diff).sum(axis=-1))  # (B, agent, landmark)
+            global_rew = -dist_al.min(axis=1).sum(axis=-1)
             local_rew = -1.0 * collisions
             rew = global_rew[:, None] * (1 - self.local_ratio) + local_rew * self.local_ratio
         else:
-            own = np.sqrt(np.sum(np.square(self.agent_pos - self.landmark_pos), axis=-1))
+            own = np.sqrt(np.square(self.agent_pos - self.landmark_pos).sum(axis=-1))
             rew = -own - self.collision_penalty * collisions
         return rew * self.reward_coefs
 

@@ -122,7 +122,7 @@ class CooperativeNavigationEnv(gym.Env):
         """Apply the joint action."""
         rewards = self.core.step(np.asarray(action)[None])[0]
         truncated = bool(self.core.truncated()[0])
-        return self.core.state()[0], float(np.sum(rewards)), False, truncated, {"agent_rewards": rewards}
+        return self.core.state()[0], float(rewards.sum()), False, truncated, {"agent_rewards": rewards}
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Copies of the world state (``agent_pos``, ``agent_vel``, ``landmark_pos``, ``steps``)."""

@@ -251,7 +251,7 @@ class CooperativeNavigationVecEnv(BatchedVecEnv):
         return self.core.state()
 
     def _sub_rewards(self, rewards: np.ndarray) -> np.ndarray:
-        return np.sum(rewards, axis=1)
+        return rewards.sum(axis=1)
 
     def _core_actions(self, actions: np.ndarray) -> np.ndarray:
         return actions
