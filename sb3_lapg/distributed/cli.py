@@ -1,0 +1,204 @@
+"""Command line: ``torchrun --nproc-per-node <M+1> -m sb3_lapg.distributed --algo lapg --env CartPole-v1 ...``.
+
+Every rank parses the same arguments; rank 0 becomes the controller, ranks 1..M the learners. ``--simulate``
+runs the controller and M learners in this one process, without torch.distributed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import sys
+import time
+from typing import NoReturn
+
+import gymnasium as gym
+import torch as th
+import torch.distributed as dist
+
+from sb3_lapg.common.ledger import CommunicationLedger
+from sb3_lapg.distributed.config import ConfigError, RunConfig, build_config
+from sb3_lapg.distributed.controller import CHECKPOINT, Controller
+from sb3_lapg.distributed.learner import LearnerStep
+from sb3_lapg.distributed.runlog import RunLog
+from sb3_lapg.distributed.runner import (
+    ControllerLoop,
+    LearnerExit,
+    LearnerLoop,
+    logger_formats,
+    open_controller,
+    simulate,
+)
+from sb3_lapg.distributed.transport import CountingTransport, LinkModel
+
+PROG = "sb3_lapg.distributed"
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # one line, no usage block
+        raise ConfigError(message)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Distributed LAPG / DistPG over torch.distributed (gloo): rank 0 is "
+                     "the controller, ranks 1..M the learners. Launch with torchrun --nproc-per-node M+1.")
+    parser.add_argument("--algo", required=True, help="lapg (Algorithm 2) or distpg (Algorithm 1)")
+    parser.add_argument("--env", required=True, help="Gymnasium env id of every learner's environment")
+    parser.add_argument("--n-timesteps", type=int, default=None, help="training budget (default: the config's)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    parser.add_argument("-f", "--log-folder", default="logs/distributed", help="run directory (CSV, TB, checkpoint)")
+    parser.add_argument("--hp", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="algorithm hyper-parameters, values parsed as JSON or YAML (e.g. learning_rate=0.01)")
+    parser.add_argument("-conf", "--conf-file", default=None, help="RL-Zoo-style YAML file")
+    parser.add_argument("--config-name", default=None, help="entry of the YAML file (default: the env id)")
+    parser.add_argument("--learner-timeout-s", type=float, default=60.0,
+                        help="seconds the controller waits for a learner per iteration (default 60)")
+    parser.add_argument("--controller-timeout-s", type=float, default=600.0,
+                        help="seconds a learner waits for the controller before exiting (default 600)")
+    parser.add_argument("--link-latency-ms", type=float, default=0.0, help="injected latency per message")
+    parser.add_argument("--link-bandwidth-mbps", type=float, default=0.0,
+                        help="injected bandwidth of the controller's link in Mbit/s (0: unlimited)")
+    parser.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints")
+    parser.add_argument("--resume", action="store_true", help="continue from <log folder>/checkpoint.zip")
+    parser.add_argument("--simulate", action="store_true", help="run controller and learners in this process")
+    parser.add_argument("--n-learners", type=int, default=None, help="M for --simulate (default: n_envs)")
+    parser.add_argument("--device", default="cpu", help="torch device of the policies (default cpu)")
+    parser.add_argument("--torch-threads", type=int, default=1, help="intra-op threads per process (default 1)")
+    parser.add_argument("-v", "--verbose", type=int, default=0, help="1: SB3's table per iteration on rank 0")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace, n_learners: int | None) -> RunConfig:
+    """The run configuration; ``n_learners`` is M when the launcher fixes it (``WORLD_SIZE - 1``)."""
+    if args.n_learners is not None:
+        if n_learners is not None and args.n_learners != n_learners:
+            raise ConfigError(f"--n-learners {args.n_learners} disagrees with the launch: WORLD_SIZE - 1 = "
+                              f"{n_learners} learners")
+        if args.n_learners < 1:
+            raise ConfigError(f"--n-learners {args.n_learners} is invalid: it must be an integer >= 1")
+        n_learners = args.n_learners
+    config = build_config(
+        algo=args.algo, env_id=args.env, n_learners=n_learners, n_timesteps=args.n_timesteps, seed=args.seed,
+        conf_file=args.conf_file, config_name=args.config_name, hp=args.hp, logdir=args.log_folder,
+        learner_timeout_s=args.learner_timeout_s, controller_timeout_s=args.controller_timeout_s,
+        link_latency_ms=args.link_latency_ms, link_bandwidth_mbps=args.link_bandwidth_mbps,
+        checkpoint_every=args.checkpoint_every, resume=args.resume, device=args.device,
+        torch_threads=args.torch_threads, verbose=args.verbose,
+    )
+    if config.resume and not os.path.exists(os.path.join(config.logdir, CHECKPOINT)) and not _restarted():
+        raise ConfigError(f"--resume: there is no {os.path.join(config.logdir, CHECKPOINT)!r} to resume from")
+    return config
+
+
+def _restarted() -> bool:
+    """Whether torchrun restarted the workers after a failure (then the controller resumes on its own)."""
+    return int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
+
+
+def _user_error(message: str, loud: bool) -> int:
+    if loud:
+        print(f"{PROG}: error: {message}", file=sys.stderr, flush=True)
+    return EXIT_USAGE
+
+
+def _summary(config: RunConfig, ledger: CommunicationLedger, wall: float) -> str:
+    return (f"{config.algo} on {config.env_id}: {ledger.n_iterations} iterations, {ledger.total_uploads} uploads "
+            f"of {ledger.n_iterations * config.n_learners} possible, {wall:.1f} s; logs in {config.logdir}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of every rank (and of ``--simulate``); returns the exit status."""
+    argv = sys.argv[1:] if argv is None else argv
+    launched = "RANK" in os.environ and "WORLD_SIZE" in os.environ
+    rank = int(os.environ.get("RANK", "0"))
+    loud = rank == 0 or os.environ.get("LOCAL_RANK", "0") == "0"
+    try:
+        args = make_parser().parse_args(argv)
+        if args.simulate:
+            if launched:
+                raise ConfigError("--simulate runs everything in one process: do not launch it with torchrun")
+            return _simulate(config_from_args(args, None))
+        if not launched:
+            raise ConfigError("not launched by torchrun (RANK/WORLD_SIZE unset): use torchrun --nproc-per-node "
+                              "M+1 -m sb3_lapg.distributed ..., or add --simulate")
+        world = int(os.environ["WORLD_SIZE"])
+        if world < 2:
+            raise ConfigError(f"WORLD_SIZE={world}: a distributed run needs a controller and at least one learner "
+                              "(torchrun --nproc-per-node 2 or more)")
+        config = config_from_args(args, world - 1)
+        if _restarted():
+            config.resume = True
+        th.set_num_threads(config.torch_threads)
+        # built before the rendezvous, so a user mistake surfaces on every rank at once
+        role = open_controller(config) if rank == 0 else LearnerStep(config, rank - 1)
+    except (ConfigError, gym.error.Error, ValueError) as error:
+        # ValueError: the algorithm's own argument validation, whose messages name the argument
+        if loud:
+            print(f"{PROG}: error: {_first_line(error)}", file=sys.stderr, flush=True)
+        return EXIT_USAGE
+    _write_pid(config, rank)
+    if isinstance(role, Controller):
+        return _run_controller(config, role)
+    return _run_learner(config, role, rank)
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
+
+
+def _simulate(config: RunConfig) -> int:
+    th.set_num_threads(config.torch_threads)
+    start = time.monotonic()
+    result = simulate(config)
+    print(f"{PROG} (simulated): {_summary(config, result.controller.ledger, time.monotonic() - start)}", flush=True)
+    return 0
+
+
+def _write_pid(config: RunConfig, rank: int) -> None:
+    """``<log folder>/pids/rank<r>``: this process's pid and torchrun restart count, for supervisors and tests."""
+    folder = os.path.join(config.logdir, "pids")
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, f"rank{rank}"), "w") as file:
+        file.write(f"{os.getpid()} {os.environ.get('TORCHELASTIC_RESTART_COUNT', '0')}\n")
+
+
+def _init_process_group(config: RunConfig) -> None:
+    # gloo closes a pair when one operation outlives this timeout; our own timeouts are shorter and harmless
+    timeout = datetime.timedelta(seconds=max(1800.0, 2 * config.controller_timeout_s))
+    dist.init_process_group("gloo", timeout=timeout)
+
+
+def _run_controller(config: RunConfig, controller: Controller) -> int:
+    _init_process_group(config)
+    link = LinkModel.from_flags(config.link_latency_ms, config.link_bandwidth_mbps)
+    log = RunLog(config.logdir, controller.iterations_done, logger_formats(config))
+    controller.model.set_logger(log.logger)
+    start = time.monotonic()
+    try:
+        ControllerLoop(config, controller, CountingTransport(0, link), log).run()
+    finally:
+        log.close()
+    print(f"{PROG}: {_summary(config, controller.ledger, time.monotonic() - start)}", flush=True)
+    _exit_now(0)
+
+
+def _run_learner(config: RunConfig, step: LearnerStep, rank: int) -> int:
+    _init_process_group(config)
+    try:
+        code = LearnerLoop(config, step, CountingTransport(rank), step.rule_size).run()
+    except LearnerExit as stop:
+        print(f"{PROG}: {stop.message}", file=sys.stderr, flush=True)
+        code = stop.code
+    _exit_now(code)
+
+
+def _exit_now(code: int) -> NoReturn:
+    """Exit without tearing gloo down: receives posted to dead or stalled peers are still being waited on by
+    daemon threads, and destroying the process group under them aborts the process (std::terminate). Everything
+    worth keeping (CSV, logger, checkpoint) is closed and flushed by now."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -1,0 +1,106 @@
+"""Building the pieces both ends share: the algorithm object, a learner's environment, θ as a flat vector."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_lapg.common.distributed_pg import DistributedPolicyGradient
+from sb3_lapg.common.rules import CommunicationRule
+from sb3_lapg.distributed.config import RunConfig
+from sb3_lapg.wrappers import LearnerRewardScale
+
+
+class SpacesVecEnv(VecEnv):
+    """A VecEnv of ``num_envs`` learners that only carries the spaces: the controller never steps an env, but the
+    SB3 algorithm object it updates wants one to size its policy and its M learners."""
+
+    def __init__(self, num_envs: int, observation_space: gym.Space, action_space: gym.Space) -> None:
+        super().__init__(num_envs, observation_space, action_space)
+
+    def _unavailable(self, *args: Any, **kwargs: Any) -> Any:
+        raise RuntimeError("the controller's SpacesVecEnv has no environments: learners own them")
+
+    reset = step_async = step_wait = env_method = _unavailable
+
+    def close(self) -> None:
+        return None
+
+    def seed(self, seed: int | None = None) -> Sequence[None]:
+        return [None] * self.num_envs
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        if attr_name == "render_mode":  # asked by VecEnv.__init__
+            return [None] * self.num_envs
+        raise AttributeError(attr_name)
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        raise AttributeError(attr_name)
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False] * self.num_envs
+
+
+def probe_spaces(config: RunConfig) -> tuple[gym.Space, gym.Space]:
+    """Observation and action space of the env (one instance, closed at once)."""
+    env = gym.make(config.env_id, **config.env_kwargs)
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
+def make_learner_env(config: RunConfig, learner: int) -> VecEnv:
+    """Learner m's own environment: a one-env VecEnv (with ``Monitor``), its reward scaled by c_m if given."""
+    venv = make_vec_env(config.env_id, n_envs=1, env_kwargs=config.env_kwargs)
+    if config.reward_scales is not None:
+        venv = LearnerRewardScale(venv, [config.reward_scales[learner]])
+    return venv
+
+
+def build_model(config: RunConfig, env: VecEnv) -> DistributedPolicyGradient:
+    """The algorithm object: the controller's (M learners, a :class:`SpacesVecEnv`) or a learner's (its env)."""
+    return config.algo_class(config.policy, env, policy_kwargs=copy.deepcopy(config.policy_kwargs),
+                             seed=config.seed, device=config.device, **config.hyperparams)
+
+
+def rule_for(model: DistributedPolicyGradient, n_learners: int) -> CommunicationRule:
+    """The algorithm's own communication rule (its ``_make_rule``) for M learners.
+
+    A learner's model has one learner (its env), but eq. (15)'s right-hand side depends on M.
+    """
+    clone = copy.copy(model)  # _make_rule reads hyper-parameters and n_learners only
+    clone.n_learners = n_learners
+    return clone._make_rule()
+
+
+def rule_state(rule: CommunicationRule) -> np.ndarray:
+    """What the learners need of the controller-side rule state: LAPG's D recent ‖θ^{k+1−d} − θ^{k−d}‖²."""
+    history = getattr(rule, "step_history", None)
+    return np.zeros(0) if history is None else np.asarray(history, dtype=np.float64).copy()
+
+
+def load_rule_state(rule: CommunicationRule, state: np.ndarray) -> None:
+    if hasattr(rule, "step_history"):
+        rule.step_history = np.asarray(state, dtype=np.float64).copy()
+
+
+def actor_parameters(model: DistributedPolicyGradient) -> list[th.nn.Parameter]:
+    """θ: the parameters the action distribution depends on, in the order of the gradients."""
+    return [p for n, p in model.policy.named_parameters() if n in model._actor_names]
+
+
+def get_theta(model: DistributedPolicyGradient) -> th.Tensor:
+    return th.nn.utils.parameters_to_vector(actor_parameters(model)).detach().clone()
+
+
+def set_theta(model: DistributedPolicyGradient, theta: th.Tensor) -> None:
+    with th.no_grad():
+        th.nn.utils.vector_to_parameters(theta.to(model.device), actor_parameters(model))
