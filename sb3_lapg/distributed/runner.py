@@ -330,6 +330,16 @@ def simulate(config: RunConfig, record: bool = False, stop_after: int | None = N
     :param stop_after: stop after this many iterations in all (a checkpoint is written), as a crash would.
     :param drop: ``{iteration: learners}`` that miss that iteration (fault injection: treated as out, resync next).
     """
+    threads = th.get_num_threads()
+    th.set_num_threads(config.torch_threads)  # as each rank does: results are then bit-identical to a real run
+    try:
+        return _simulate(config, record, stop_after, drop)
+    finally:
+        th.set_num_threads(threads)
+
+
+def _simulate(config: RunConfig, record: bool, stop_after: int | None,
+              drop: dict[int, set[int]] | None) -> SimulationResult:
     ctrl = open_controller(config)
     learners = [LearnerStep(config, m, record=record) for m in range(config.n_learners)]
     log = RunLog(config.logdir, ctrl.iterations_done, logger_formats(config))

@@ -1,0 +1,82 @@
+"""Start the ranks of a run on this machine without torchrun (``env://`` rendezvous on loopback).
+
+torchrun's agent stops every worker when one fails, which is what a job wants; to exercise the controller's own
+fault handling (a learner dies and the others carry on), tests and benchmarks start the ranks themselves.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (bound to port 0, then released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+@dataclass
+class LocalJob:
+    """The processes of one run: ``procs[r]`` is rank r; stdout/stderr of rank r in ``output_dir/rank<r>.{out,err}``."""
+
+    procs: list[subprocess.Popen]
+    output_dir: Path
+    started: float = field(default_factory=time.monotonic)
+
+    def wait(self, timeout: float) -> list[int | None]:
+        """Exit codes after waiting up to ``timeout`` seconds in all (``None``: still running)."""
+        deadline = time.monotonic() + timeout
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=max(0.01, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        return [proc.poll() for proc in self.procs]
+
+    def signal(self, rank: int, sig: int) -> None:
+        if self.procs[rank].poll() is None:
+            os.kill(self.procs[rank].pid, sig)
+
+    def kill(self) -> None:
+        """SIGKILL every rank still running (SIGCONT first, in case one was stopped) and reap them."""
+        for proc in self.procs:
+            if proc.poll() is None:
+                for sig in (signal.SIGCONT, signal.SIGKILL):
+                    try:
+                        os.kill(proc.pid, sig)
+                    except ProcessLookupError:
+                        pass
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def output(self, rank: int, stream: str = "err") -> str:
+        path = self.output_dir / f"rank{rank}.{stream}"
+        return path.read_text() if path.exists() else ""
+
+
+def spawn_local(argv: list[str], world_size: int, output_dir: str | Path, port: int | None = None,
+                extra_env: dict[str, str] | None = None) -> LocalJob:
+    """Start ``python -m sb3_lapg.distributed <argv>`` as ranks 0..world_size-1 on 127.0.0.1."""
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    port = free_port() if port is None else port
+    procs = []
+    for rank in range(world_size):
+        env = {**os.environ, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "RANK": str(rank),
+               "LOCAL_RANK": str(rank), "WORLD_SIZE": str(world_size), "LOCAL_WORLD_SIZE": str(world_size),
+               "OMP_NUM_THREADS": "1", **(extra_env or {})}
+        with open(output_dir / f"rank{rank}.out", "w") as out, open(output_dir / f"rank{rank}.err", "w") as err:
+            procs.append(subprocess.Popen([sys.executable, "-m", "sb3_lapg.distributed", *argv], env=env,
+                                          stdout=out, stderr=err))
+    return LocalJob(procs, output_dir)
