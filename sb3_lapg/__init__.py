@@ -2,7 +2,10 @@
 
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.distpg import DistPG
+from sb3_lapg.envs import register_envs
 from sb3_lapg.lapg import LAPG
+
+register_envs()  # sb3_lapg/CooperativeNavigation-v0
 
 __version__ = "0.1.0"
 

@@ -19,6 +19,7 @@ from stable_baselines3.common.logger import Logger
 from sb3_lapg import LAPG
 from sb3_lapg.distributed import build_config, simulate
 from sb3_lapg.distributed.cli import main
+from sb3_lapg.distributed.config import allowed_hyperparams
 from sb3_lapg.distributed.controller import CHECKPOINT, Controller
 from sb3_lapg.distributed.factory import SpacesVecEnv, build_model, get_theta, probe_spaces
 from sb3_lapg.distributed.launch import free_port
@@ -141,9 +142,12 @@ def _replay(config, rollouts: list[list], initial_theta: th.Tensor) -> LAPG:
     ("lapg", LAPG_HP),
     ("lapg", [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0", "sigma2=batch", "sigma2_coef=1"]),
     ("distpg", [f"n_steps={N_STEPS}", "learning_rate=0.002"]),
+    ("lapg", [*LAPG_HP, "baseline=true"]),
 ])
 def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: list[str]) -> None:
     """Given the learners' rollouts, the distributed code's decisions and θ are those of LAPG/DistPG.train()."""
+    if any(h.startswith("baseline=") for h in hp) and "baseline" not in allowed_hyperparams(algo):
+        pytest.skip("this version of the core has no baseline option")
     config = config_for(algo, tmp_path, hp=hp)
     initial = get_theta(Controller(config).model)
     sim = simulate(config, record=True)

@@ -27,10 +27,9 @@ from torch.func import functional_call
 
 from sb3_lapg.common.estimators import ESTIMATORS, Estimator, batched_gradients, episode_ids, score_weights
 from sb3_lapg.common.ledger import CommunicationLedger
-from sb3_lapg.common.multi_agent import is_agent_grouped
 from sb3_lapg.common.policies import MultiAgentPolicy
 from sb3_lapg.common.rules import CommunicationRule
-from sb3_lapg.common.settings import LearnerBatch, make_setting
+from sb3_lapg.common.settings import LearnerBatch, LearnerLayout, make_setting, resolve_layout
 
 SelfDistributedPG = TypeVar("SelfDistributedPG", bound="DistributedPolicyGradient")
 
@@ -69,6 +68,7 @@ class DistributedPolicyGradient(OnPolicyAlgorithm):
         n_steps: int = 200,
         gamma: float = 0.99,
         estimator: Estimator = "gpomdp",
+        baseline: bool = False,
         setting: str = "auto",
         n_envs: int | None = None,
         stats_window_size: int = 100,
@@ -79,7 +79,7 @@ class DistributedPolicyGradient(OnPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        _validate_common_args(learning_rate, n_steps, gamma, estimator, n_envs)
+        _validate_common_args(learning_rate, n_steps, gamma, estimator, baseline, n_envs)
         if isinstance(env, str):
             env = make_vec_env(env, n_envs=n_envs or DEFAULT_N_ENVS, seed=seed)
         elif n_envs is not None and isinstance(env, VecEnv) and env.num_envs != n_envs:
@@ -111,8 +111,10 @@ class DistributedPolicyGradient(OnPolicyAlgorithm):
             supported_action_spaces=(spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary),
         )
         self.estimator = estimator
+        self.baseline = baseline
         self.setting = setting
         self.n_envs_arg = n_envs
+        self.layout: LearnerLayout | None = None
         self.communication: CommunicationLedger | None = None
         self.rule: CommunicationRule | None = None
         self._lagged_gradients: th.Tensor | None = None
@@ -134,16 +136,27 @@ class DistributedPolicyGradient(OnPolicyAlgorithm):
         return estimated
 
     def _setup_model(self) -> None:
-        if isinstance(self.policy_class, type) and issubclass(self.policy_class, MultiAgentPolicy):
-            if not is_agent_grouped(self.env):
+        if self.env is not None:  # loaded without an env: the saved layout stands
+            layout = resolve_layout(self.setting, self.env)
+            if self.layout is not None and self.layout.n_learners != layout.n_learners:
                 raise ValueError(
-                    "policy='MultiAgentPolicy' needs an agent-grouped VecEnv (sb3_lapg.wrappers.AgentVecEnv or "
-                    f"cooperative_navigation_v0.agent_vec_env); got {type(self.env).__name__}"
+                    f"the model was trained with {self.layout.n_learners} learners; the env gives "
+                    f"{layout.n_learners}. A resumed run needs the same learners"
                 )
-            self.policy_kwargs.setdefault("n_agents", int(self.env.n_agents))
+            self.layout = layout
+        uses_joint_policy = isinstance(self.policy_class, type) and issubclass(self.policy_class, MultiAgentPolicy)
+        if uses_joint_policy != (self.layout.setting == "multi_agent"):
+            raise ValueError(
+                "policy='MultiAgentPolicy' and the multi-agent setting go together: use it with an agent-grouped "
+                "VecEnv (sb3_lapg.wrappers.AgentVecEnv or cooperative_navigation_v0.agent_vec_env), and "
+                f"'MlpPolicy' etc. for the parallel setting; got {self.policy_class.__name__} with "
+                f"setting={self.layout.setting!r} on {type(self.env).__name__}"
+            )
+        if uses_joint_policy:
+            self.policy_kwargs.setdefault("n_agents", self.layout.n_agents)
         super()._setup_model()
-        self._setting = make_setting(self.setting, self.env, self.policy)
-        self.n_learners = self._setting.n_learners
+        self._setting = make_setting(self.layout, self.policy)
+        self.n_learners = self.layout.n_learners
         self._actor_names = self._setting.actor_parameter_names(self.policy)
         n_params = sum(p.numel() for n, p in self.policy.named_parameters() if n in self._actor_names)
         # On load, SB3 restores __dict__ before calling _setup_model: keep the restored lazy state.
@@ -191,7 +204,8 @@ class DistributedPolicyGradient(OnPolicyAlgorithm):
 
         # Learners: each computes ∇̂_m from its own rollout (and σ²_m, when the rule estimates it).
         batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma,
-                                            self.estimator, per_episode=self._per_episode_gradients)
+                                            self.estimator, per_episode=self._per_episode_gradients,
+                                            baseline=self.baseline)
         fresh, estimated_sigma2 = self._learner_gradients(batch)
         sigma2 = self._variance(estimated_sigma2)
 
@@ -286,7 +300,7 @@ class DistributedPolicyGradient(OnPolicyAlgorithm):
 
 
 def _validate_common_args(
-    learning_rate: float | Schedule, n_steps: int, gamma: float, estimator: str, n_envs: int | None
+    learning_rate: float | Schedule, n_steps: int, gamma: float, estimator: str, baseline: bool, n_envs: int | None
 ) -> None:
     if not callable(learning_rate) and not (np.isfinite(learning_rate) and learning_rate > 0):
         raise ValueError(f"learning_rate={learning_rate!r} is invalid: it must be a number > 0 or a schedule")
@@ -296,6 +310,8 @@ def _validate_common_args(
         raise ValueError(f"gamma={gamma!r} is invalid: it must lie in (0, 1]")
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator={estimator!r} is invalid: allowed values are {ESTIMATORS}")
+    if not isinstance(baseline, bool):
+        raise ValueError(f"baseline={baseline!r} is invalid: it must be True or False")
     if n_envs is not None and (isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1):
         raise ValueError(f"n_envs={n_envs!r} is invalid: it must be an integer >= 1 (the number of learners M)")
 

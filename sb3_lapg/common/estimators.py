@@ -57,15 +57,7 @@ def score_weights(losses: np.ndarray, ids: np.ndarray, gamma: float, estimator: 
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator={estimator!r} is not supported; allowed: {ESTIMATORS}")
-    starts = np.zeros(ids.shape, dtype=bool)
-    starts[0] = True
-    starts[1:] = ids[1:] != ids[:-1]
-    n_steps = ids.shape[0]
-    t = np.arange(n_steps)[:, None]
-    first = np.maximum.accumulate(np.where(starts, t, 0), axis=0)  # first step of each step's episode
-    # first step of the NEXT episode (n_steps when none): reverse running minimum over later starts
-    later = np.where(starts, t, n_steps)
-    next_first = np.minimum.accumulate(np.vstack([later[1:], np.full((1, ids.shape[1]), n_steps)])[::-1], axis=0)[::-1]
+    t, first, next_first = _episode_bounds(ids)
     discounted = np.where(ids >= 0, losses * gamma ** (t - first), 0.0)
     # to_go[τ] = Σ_{t ≥ τ} discounted[t] over the whole column; an episode's sums are differences of it
     to_go = np.vstack([np.cumsum(discounted[::-1], axis=0)[::-1], np.zeros((1, ids.shape[1]))])
@@ -73,6 +65,45 @@ def score_weights(losses: np.ndarray, ids: np.ndarray, gamma: float, estimator: 
     head = first if estimator == "reinforce" else np.broadcast_to(t, ids.shape)
     weights = to_go[head, cols] - to_go[next_first, cols]
     return np.where(ids >= 0, weights, 0.0)
+
+
+def _episode_bounds(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step index ``t`` ``(n, 1)``, first step of each step's episode and first step of the next (or n)."""
+    n_steps = ids.shape[0]
+    starts = np.zeros(ids.shape, dtype=bool)
+    starts[0] = True
+    starts[1:] = ids[1:] != ids[:-1]
+    t = np.arange(n_steps)[:, None]
+    first = np.maximum.accumulate(np.where(starts, t, 0), axis=0)
+    later = np.vstack([np.where(starts, t, n_steps)[1:], np.full((1, ids.shape[1]), n_steps)])
+    next_first = np.minimum.accumulate(later[::-1], axis=0)[::-1]  # reverse running minimum of later starts
+    return t, first, next_first
+
+
+def subtract_baseline(weights: np.ndarray, ids: np.ndarray, pooled: bool = False) -> np.ndarray:
+    """Subtract a leave-one-out baseline: at within-episode step j, the mean weight of the OTHER episodes at j.
+
+    The baseline of an episode depends on the other episodes only, so E[∇log π(a_j|s_j) b_j] = 0 and the
+    estimator stays unbiased; it is computed by each learner from its own rollout, so it changes no communication.
+    An option beyond the paper (which has no baseline), for variance reduction.
+
+    :param weights: ``(n_steps, n_cols)`` from :func:`score_weights`.
+    :param ids: episode ids ``(n_steps, n_cols)``.
+    :param pooled: pool the episodes of all columns (one learner's episodes spread over several env copies)
+        instead of treating each column as its own learner.
+    """
+    t, first, _ = _episode_bounds(ids)
+    position = np.broadcast_to(t - first, ids.shape)
+    valid = ids >= 0
+    cols = np.zeros_like(position) if pooled else np.broadcast_to(np.arange(ids.shape[1])[None, :], ids.shape)
+    key = (cols * ids.shape[0] + position)[valid]
+    sums = np.bincount(key, weights=weights[valid], minlength=ids.size)
+    counts = np.bincount(key, minlength=ids.size)
+    others = counts[key] - 1
+    baseline = np.where(others > 0, (sums[key] - weights[valid]) / np.maximum(others, 1), 0.0)
+    out = np.zeros_like(weights)
+    out[valid] = weights[valid] - baseline
+    return out
 
 
 LogProbFn = Callable[[dict[str, th.Tensor], th.Tensor, th.Tensor], th.Tensor]

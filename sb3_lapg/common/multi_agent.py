@@ -8,9 +8,9 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_lapg.common.estimators import Estimator, episode_ids, score_weights
+from sb3_lapg.common.estimators import Estimator, episode_ids, score_weights, subtract_baseline
 from sb3_lapg.common.policies import MultiAgentPolicy
-from sb3_lapg.common.settings import _CRITIC_PREFIXES, LearnerBatch, _actions_for_log_prob
+from sb3_lapg.common.settings import _CRITIC_PREFIXES, LearnerBatch, LearnerLayout, _actions_for_log_prob
 
 
 def is_agent_grouped(env: VecEnv) -> bool:
@@ -28,16 +28,16 @@ class MultiAgentSetting:
 
     name = "multi_agent"
 
-    def __init__(self, env: VecEnv, policy: BasePolicy) -> None:
+    def __init__(self, layout: LearnerLayout, policy: BasePolicy) -> None:
         if not isinstance(policy, MultiAgentPolicy):
             raise ValueError(
                 f"the multi-agent setting needs policy='MultiAgentPolicy' (the joint policy Π_j π_j); got "
                 f"{type(policy).__name__}. For independent copies use setting='parallel'."
             )
-        if policy.n_agents != env.n_agents:
-            raise ValueError(f"MultiAgentPolicy has n_agents={policy.n_agents}, the env has n_agents={env.n_agents}")
-        self.n_agents = int(env.n_agents)
-        self.n_copies = int(env.n_copies)
+        if policy.n_agents != layout.n_agents:
+            raise ValueError(f"MultiAgentPolicy has n_agents={policy.n_agents}, the env has n_agents={layout.n_agents}")
+        self.n_agents = layout.n_agents
+        self.n_copies = layout.n_copies
         self.n_learners = self.n_agents
 
     @staticmethod
@@ -62,16 +62,19 @@ class MultiAgentSetting:
         gamma: float,
         estimator: Estimator,
         per_episode: bool,
+        baseline: bool = False,
     ) -> LearnerBatch:
         starts = self._by_copy(buffer.episode_starts)
         if not (starts == starts[:, :, :1]).all():
             raise ValueError("the agents of one copy must start and end their episodes together")
-        ids, copy_episodes = episode_ids(starts[:, :, 0], self._by_copy(np.asarray(last_dones))[:, 0])  # (n, B)
+        last_dones = np.asarray(last_dones).reshape(self.n_copies, self.n_agents)[:, 0]
+        ids, copy_episodes = episode_ids(starts[:, :, 0], last_dones)  # (n, B)
         rewards = self._by_copy(buffer.rewards)  # (n, B, N)
         # w^m_τ of every agent m on every copy's joint samples: (n, B, M)
-        step_weights = np.stack(
-            [score_weights(-rewards[:, :, m], ids, gamma, estimator) for m in range(self.n_agents)], axis=-1
-        )
+        per_agent = [score_weights(-rewards[:, :, m], ids, gamma, estimator) for m in range(self.n_agents)]
+        if baseline:  # learner m's episodes are those of every copy: pool them
+            per_agent = [subtract_baseline(w, ids, pooled=True) for w in per_agent]
+        step_weights = np.stack(per_agent, axis=-1)
         n_episodes = np.full(self.n_agents, copy_episodes.sum())
         kept = np.where((ids >= 0)[:, :, None], rewards, 0.0)
         mean_return = float((kept.sum(axis=(0, 1)) / n_episodes).mean())

@@ -77,6 +77,10 @@ class MultiAgentPolicy(BasePolicy):
         return self._interleave(list(actions)), self._interleave(list(values)), self._interleave(list(log_probs))
 
     def predict_values(self, obs: PyTorchObs) -> th.Tensor:
+        if obs.shape[0] % self.n_agents:
+            # SB3 asks for one terminal observation's value at a time (its timeout bootstrap, which the algorithms
+            # multiply by 0): a lone row names no agent, and the untrained critics' values are never used.
+            return th.zeros(obs.shape[0], 1, device=obs.device)
         return self._interleave([self._local(j).predict_values(o) for j, o in enumerate(self._per_agent(obs))])
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:

@@ -24,7 +24,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_lapg.common.estimators import Estimator, episode_ids, score_weights
+from sb3_lapg.common.estimators import Estimator, episode_ids, score_weights, subtract_baseline
 
 SETTINGS = ("auto", "parallel", "multi_agent")
 _CRITIC_PREFIXES = ("value_net.", "mlp_extractor.value_net.", "vf_features_extractor.")
@@ -74,8 +74,8 @@ class ParallelSetting:
 
     name = "parallel"
 
-    def __init__(self, env: VecEnv) -> None:
-        self.n_learners = env.num_envs
+    def __init__(self, layout: LearnerLayout) -> None:
+        self.n_learners = layout.n_learners
 
     @staticmethod
     def actor_parameter_names(policy: BasePolicy) -> list[str]:
@@ -93,9 +93,12 @@ class ParallelSetting:
         gamma: float,
         estimator: Estimator,
         per_episode: bool,
+        baseline: bool = False,
     ) -> LearnerBatch:
         ids, n_episodes = episode_ids(buffer.episode_starts, last_dones)
         step_weights = score_weights(-buffer.rewards, ids, gamma, estimator)  # loss ℓ = −reward
+        if baseline:
+            step_weights = subtract_baseline(step_weights, ids)
         returns = _mean_episode_returns(buffer.rewards, ids, n_episodes)
         learners = np.arange(self.n_learners)
         if per_episode:
@@ -122,21 +125,52 @@ def _mean_episode_returns(rewards: np.ndarray, ids: np.ndarray, n_episodes: np.n
     return np.where(ids >= 0, rewards, 0.0).sum(axis=0) / n_episodes
 
 
-def make_setting(setting: str, env: VecEnv, policy: BasePolicy) -> Any:
-    """Resolve ``setting`` ("auto", "parallel" or "multi_agent") for ``env`` and ``policy``."""
+@dataclass(frozen=True)
+class LearnerLayout:
+    """Who the learners are, in plain numbers (saved with the model, so it loads without an env).
+
+    :param setting: ``"parallel"`` or ``"multi_agent"``.
+    :param n_envs: sub-envs of the VecEnv.
+    :param n_agents: agents per shared environment (multi-agent; sub-env = copy × n_agents + agent).
+    """
+
+    setting: str
+    n_envs: int
+    n_agents: int = 1
+
+    @property
+    def n_copies(self) -> int:
+        return self.n_envs // self.n_agents
+
+    @property
+    def n_learners(self) -> int:
+        return self.n_agents if self.setting == "multi_agent" else self.n_envs
+
+
+def resolve_layout(setting: str, env: VecEnv) -> LearnerLayout:
+    """The layout of ``env`` for ``setting`` ("auto": multi-agent for an agent-grouped VecEnv, else parallel)."""
+    from sb3_lapg.common.multi_agent import is_agent_grouped
+
     if setting not in SETTINGS:
         raise ValueError(f"setting={setting!r} is invalid: allowed values are {SETTINGS}")
-    from sb3_lapg.common.multi_agent import MultiAgentSetting, is_agent_grouped
-
     grouped = is_agent_grouped(env)
     if setting == "auto":
         setting = "multi_agent" if grouped else "parallel"
     if setting == "parallel":
-        return ParallelSetting(env)
+        return LearnerLayout("parallel", env.num_envs)
     if not grouped:
         raise ValueError(
             "setting='multi_agent' needs an agent-grouped VecEnv whose sub-envs are the agents of shared "
             "environments (sb3_lapg.wrappers.AgentVecEnv or cooperative_navigation_v0.agent_vec_env); "
-            f"got {type(env).__name__} without 'agent_index'/'copy_index'"
+            f"got {type(env).__name__} without 'n_agents'/'n_copies'"
         )
-    return MultiAgentSetting(env, policy)
+    return LearnerLayout("multi_agent", env.num_envs, int(env.n_agents))
+
+
+def make_setting(layout: LearnerLayout, policy: BasePolicy) -> Any:
+    """The setting object for ``layout``."""
+    from sb3_lapg.common.multi_agent import MultiAgentSetting
+
+    if layout.setting == "parallel":
+        return ParallelSetting(layout)
+    return MultiAgentSetting(layout, policy)

@@ -44,6 +44,8 @@ class LAPG(DistributedPolicyGradient):
         (kept only when it is a learner's only episode), so choose a multiple of the episode length T
     :param gamma: the discount factor γ of the losses
     :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
+    :param baseline: subtract a leave-one-out baseline (the mean loss-to-go of the learner's other episodes at
+        the same step) from each weight: unbiased, local to the learner, not in the paper; off by default
     :param D: D, the number of past parameter differences in the LAPG condition
     :param xi: ξ, the weight of the parameter-movement term; ``None`` means 1/D (the paper's choice)
     :param sigma2: σ²_m: a number used for every learner, or ``"batch"`` for an on-the-fly estimate of the variance
@@ -71,6 +73,7 @@ class LAPG(DistributedPolicyGradient):
         n_steps: int = 200,
         gamma: float = 0.99,
         estimator: Estimator = "gpomdp",
+        baseline: bool = False,
         D: int = 10,
         xi: float | None = None,
         sigma2: float | str = 0.0,
@@ -97,6 +100,7 @@ class LAPG(DistributedPolicyGradient):
             n_steps=n_steps,
             gamma=gamma,
             estimator=estimator,
+            baseline=baseline,
             setting=setting,
             n_envs=n_envs,
             stats_window_size=stats_window_size,

@@ -19,7 +19,7 @@ def validate_reward_scales(reward_scales: Sequence[float], n_learners: int) -> n
         )
     for learner, scale in enumerate(scales):
         if not np.isfinite(scale) or scale <= 0:
-            raise ValueError(f"reward_scales[{learner}]={scale!r} for learner {learner} is invalid: it must be > 0")
+            raise ValueError(f"reward_scales[{learner}]={float(scale)!r} for learner {learner} is invalid: it must be > 0")
     return scales
 
 
@@ -45,5 +45,5 @@ class LearnerRewardScale(VecEnvWrapper):
         bad = ~np.isfinite(rewards)
         if bad.any():
             learner = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"learner {learner}'s env returned a non-finite reward {rewards[learner]!r}")
+            raise ValueError(f"learner {learner}'s env returned a non-finite reward {float(rewards[learner])!r}")
         return obs, (rewards * self.reward_scales).astype(np.float32), dones, infos

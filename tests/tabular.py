@@ -1,0 +1,82 @@
+"""A small tabular MDP whose truncated discounted return is computed exactly by enumerating trajectories."""
+
+from __future__ import annotations
+
+import itertools
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+N_STATES, N_ACTIONS, HORIZON = 2, 2, 3
+RHO = np.array([0.7, 0.3])
+# P[s, a, s'] and r[s, a]
+P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.6, 0.4], [0.3, 0.7]]])
+R = np.array([[1.0, 0.0], [0.2, 2.0]])
+
+
+class TabularMDP(gym.Env):
+    """One-hot observations, Discrete actions, truncated after ``HORIZON`` steps."""
+
+    def __init__(self) -> None:
+        self.observation_space = spaces.Box(0.0, 1.0, (N_STATES,), dtype=np.float32)
+        self.action_space = spaces.Discrete(N_ACTIONS)
+        self._state = 0
+        self._t = 0
+
+    def _obs(self) -> np.ndarray:
+        return np.eye(N_STATES, dtype=np.float32)[self._state]
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._state = int(self.np_random.choice(N_STATES, p=RHO))
+        self._t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        reward = float(R[self._state, action])
+        self._state = int(self.np_random.choice(N_STATES, p=P[self._state, action]))
+        self._t += 1
+        return self._obs(), reward, False, self._t >= HORIZON, {}
+
+
+def trajectories():
+    """Every (s_0, a_0, ..., s_{H-1}, a_{H-1}) with its probability factors that do not depend on θ."""
+    for states in itertools.product(range(N_STATES), repeat=HORIZON):
+        env_prob = RHO[states[0]]
+        for actions in itertools.product(range(N_ACTIONS), repeat=HORIZON):
+            p = env_prob * np.prod([P[states[t], actions[t], states[t + 1]] for t in range(HORIZON - 1)])
+            if p > 0:
+                yield states, actions, p
+
+
+def exact_return_and_estimator_moments(weight: th.Tensor, bias: th.Tensor, gamma: float, estimator: str):
+    """J(θ) = E[Σ_t γ^t r_t] by enumeration, its gradient by autograd, and the exact mean and variance of one
+    episode's estimate of ∇L = −∇J (per coordinate) under the same enumeration."""
+    weight = weight.detach().double().requires_grad_(True)
+    bias = bias.detach().double().requires_grad_(True)
+    log_pi = th.log_softmax(weight.T + bias, dim=1)  # (S, A): logits = W one_hot(s) + b
+    J = 0.0
+    per_traj = []
+    for states, actions, p_env in trajectories():
+        logp = th.stack([log_pi[s, a] for s, a in zip(states, actions, strict=True)])
+        prob = p_env * th.exp(logp.sum())
+        rewards = np.array([R[s, a] for s, a in zip(states, actions, strict=True)])
+        J = J + prob * float((gamma ** np.arange(HORIZON) * rewards).sum())
+        per_traj.append((prob, logp, rewards))
+    grad_J = th.autograd.grad(J, [weight, bias], retain_graph=True)
+    grad_J = th.cat([g.reshape(-1) for g in grad_J])
+    mean = th.zeros_like(grad_J)
+    second = th.zeros_like(grad_J)
+    for prob, logp, rewards in per_traj:
+        losses = -(gamma ** np.arange(HORIZON)) * rewards
+        if estimator == "gpomdp":
+            coef = np.cumsum(losses[::-1])[::-1].copy()
+        else:
+            coef = np.full(HORIZON, losses.sum())
+        g = th.autograd.grad((th.as_tensor(coef) * logp).sum(), [weight, bias], retain_graph=True)
+        g = th.cat([x.reshape(-1) for x in g])
+        mean = mean + prob.detach() * g
+        second = second + prob.detach() * g**2
+    return float(J.detach()), grad_J.detach(), mean.detach(), (second - mean**2).detach()

@@ -1,0 +1,144 @@
+"""Upload semantics of DistPG and LAPG (Algorithms 1 and 2)."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_lapg import LAPG, DistPG
+from sb3_lapg.wrappers import make_learner_vec_env
+
+SGD = dict(net_arch=[16], optimizer_kwargs=dict(momentum=0.0))
+
+
+def actor_vector(model) -> th.Tensor:
+    return th.cat([p.detach().reshape(-1) for n, p in model.policy.named_parameters() if n in model._actor_names])
+
+
+def test_distpg_uploads_every_learner_every_iteration() -> None:
+    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), n_steps=64, seed=0)
+    model.learn(64 * 4 * 5)
+    ledger = model.communication
+    assert ledger.n_iterations == 5
+    assert (ledger.uploads_per_iteration == 4).all()
+    assert ledger.total_uploads == 20 and ledger.upload_fraction == 1.0
+    assert ledger.bytes_uploaded == 20 * 4 * ledger.n_params
+    assert ledger.broadcasts == 5
+
+
+def test_lapg_never_uploads_more_than_distpg() -> None:
+    env_kwargs = dict(n_learners=5, reward_scales=[1, 0.5, 0.25, 0.1, 0.05], seed=1)
+    lapg = LAPG("MlpPolicy", make_learner_vec_env("CartPole-v1", **env_kwargs), n_steps=100, seed=1)
+    dist = DistPG("MlpPolicy", make_learner_vec_env("CartPole-v1", **env_kwargs), n_steps=100, seed=1)
+    lapg.learn(100 * 5 * 12)
+    dist.learn(100 * 5 * 12)
+    assert lapg.communication.uploads[0].all(), "every learner uploads at the first iteration"
+    assert (lapg.communication.uploads_per_iteration <= 5).all()
+    assert lapg.communication.total_uploads < dist.communication.total_uploads == 60
+
+
+def test_threshold_never_met_uploads_once_then_follows_the_stale_aggregate() -> None:
+    env = make_vec_env("CartPole-v1", n_envs=3, seed=2)
+    model = LAPG("MlpPolicy", env, n_steps=50, sigma2=1e12, policy_kwargs=SGD, learning_rate=0.01, seed=2)
+    thetas = [actor_vector(model)]
+    for _ in range(4):
+        model.learn(50 * 3, reset_num_timesteps=False)
+        thetas.append(actor_vector(model))
+    uploads = model.communication.uploads
+    assert uploads[0].all() and not uploads[1:].any()
+    steps = [b - a for a, b in zip(thetas[:-1], thetas[1:], strict=True)]
+    expected = -0.01 * model._lagged_gradients.sum(dim=0)
+    for step in steps:  # plain SGD on a frozen aggregate: the same step every iteration
+        assert th.allclose(step, expected, atol=1e-6)
+    assert steps[0].abs().max() > 0
+
+
+def test_zero_threshold_uploads_whenever_the_gradient_changed() -> None:
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=4), n_steps=50, xi=0.0, sigma2=0.0,
+                 seed=4)
+    model.learn(50 * 3 * 6)
+    assert model.communication.uploads.all()
+
+
+def test_lapg_condition_matches_eq_15_by_hand() -> None:
+    """The recorded upload decisions equal eq. (15) evaluated independently from the logged quantities."""
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=5), n_steps=40, D=3, xi=0.5, seed=5,
+                 policy_kwargs=SGD)
+    lagged = model._lagged_gradients.clone()
+    diffs: list[float] = []
+    theta = actor_vector(model)
+    original = model._learner_gradients
+    seen = {}
+
+    def spy(batch):
+        fresh, sigma2 = original(batch)
+        seen["fresh"] = fresh.clone()
+        return fresh, sigma2
+
+    model._learner_gradients = spy
+    for k in range(6):
+        model.learn(40 * 4, reset_num_timesteps=False)
+        fresh = seen["fresh"]
+        innovation_sq = ((fresh - lagged) ** 2).sum(1).numpy()
+        rhs = 0.5 / (0.01**2 * 4**2) * sum(diffs[-3:])
+        expected = np.ones(4, bool) if k == 0 else innovation_sq >= rhs
+        np.testing.assert_array_equal(model.communication.uploads[k], expected)
+        lagged[th.as_tensor(expected)] = fresh[th.as_tensor(expected)]
+        new_theta = actor_vector(model)
+        diffs.append(float(((new_theta - theta) ** 2).sum()))
+        theta = new_theta
+    assert 0 < model.communication.total_uploads < 24
+
+
+def test_silent_learners_warn() -> None:
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=6), n_steps=20, sigma2=1e12, seed=6)
+    with pytest.warns(UserWarning, match="No learner has uploaded"):
+        model.learn(20 * 2 * 22)
+
+
+def test_sigma2_batch_estimates_the_variance_of_the_mean() -> None:
+    """σ²_m from per-episode gradients equals the sample variance of the mean computed by a loop."""
+    from sb3_lapg.common.estimators import loop_gradients
+
+    env = make_vec_env("CartPole-v1", n_envs=2, seed=7)
+    model = LAPG("MlpPolicy", env, n_steps=200, sigma2="batch", seed=7, policy_kwargs=dict(net_arch=[8]))
+    captured = {}
+    original = model._learner_gradients
+
+    def spy(batch):
+        captured["batch"] = batch
+        captured["params"] = {n: p.detach().clone() for n, p in model.policy.named_parameters()
+                              if n in model._actor_names}
+        out = original(batch)
+        captured["out"] = out
+        return out
+
+    model._learner_gradients = spy
+    model.learn(400)
+    batch, (fresh, sigma2) = captured["batch"], captured["out"]
+    def log_prob(theta, obs, actions):
+        return _log_prob(model.policy, theta, obs, actions)
+
+    grads = loop_gradients(log_prob, captured["params"], batch.observations, batch.actions, batch.weights)
+    for m in range(2):
+        n = int(batch.n_episodes[m])
+        episodes = grads[m, :n]
+        mean = episodes.mean(0)
+        assert th.allclose(fresh[m], mean, atol=1e-5)
+        var_of_mean = ((episodes - mean) ** 2).sum() / (n * (n - 1))
+        assert np.isclose(sigma2[m], float(var_of_mean), rtol=1e-4)
+    assert np.all(sigma2 > 0)
+
+
+def _log_prob(policy, theta, obs, actions):
+    from torch.func import functional_call
+
+    class Wrapped(th.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, o, a):
+            return self.policy.get_distribution(o).log_prob(a)
+
+    return functional_call(Wrapped(), {f"policy.{k}": v for k, v in theta.items()}, (obs, actions))

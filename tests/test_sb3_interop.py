@@ -1,0 +1,44 @@
+"""The algorithms behave as SB3 algorithms: predict, evaluate_policy, progress bar, TensorBoard, action spaces."""
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_lapg import LAPG, DistPG
+from tests.tabular import TabularMDP
+
+
+def test_check_env_on_test_envs() -> None:
+    check_env(TabularMDP())
+
+
+@pytest.mark.parametrize("cls", [LAPG, DistPG])
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1", "MountainCarContinuous-v0"])
+def test_learn_predict_evaluate(cls, env_id) -> None:
+    # Pendulum's losses are large (about 6 per step): the paper's stepsize 0.01 on an unnormalised sum diverges
+    lr = 0.01 if env_id == "CartPole-v1" else 1e-4
+    model = cls("MlpPolicy", env_id, n_envs=2, n_steps=50, learning_rate=lr, seed=0)
+    model.learn(200)
+    env = make_vec_env(env_id, n_envs=1, seed=1)
+    mean, std = evaluate_policy(model, env, n_eval_episodes=2)
+    assert np.isfinite(mean) and np.isfinite(std)
+    action, _ = model.predict(env.observation_space.sample(), deterministic=True)
+    assert env.action_space.contains(np.asarray(action, dtype=env.action_space.dtype).reshape(env.action_space.shape))
+
+
+def test_cartpole_learns() -> None:
+    """PG must really learn: CartPole's return rises well above the random policy's (about 22)."""
+    model = DistPG("MlpPolicy", "CartPole-v1", n_envs=4, n_steps=500, seed=0,
+                   policy_kwargs=dict(net_arch=[32, 32]), learning_rate=0.003)
+    model.learn(500 * 4 * 30)
+    assert np.mean(model.communication.mean_returns[-5:]) > 60, model.communication.mean_returns
+
+
+def test_progress_bar_and_tensorboard(tmp_path) -> None:
+    pytest.importorskip("tqdm")
+    pytest.importorskip("rich")
+    model = LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=32, tensorboard_log=str(tmp_path), seed=0)
+    model.learn(128, progress_bar=True)
+    assert list(tmp_path.glob("LAPG_1/events.out.tfevents.*"))
