@@ -5,7 +5,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_lapg import DistPG, LAPG
+from sb3_lapg import LAPG, DistPG
 from sb3_lapg.common.estimators import loop_gradients
 
 

@@ -1,0 +1,93 @@
+"""Benchmark (issue 2, item 9c): LAPG vs DistPG on CartPole-v1 with M = 5 heterogeneous learners, several seeds.
+
+Learner m sees CartPole's reward times c_m = (1, 0.5, 0.25, 0.1, 0.05); episodes are cut at T steps and each learner
+collects N episodes per iteration (n_steps = N·T). Prints, per method, the final return (mean over the last 5
+iterations of the mean over learners of the UNSCALED episode return, averaged over seeds ± std), total uploads and
+the upload ratio to DistPG. Writes per-iteration CSVs under ``--out``.
+
+    python benchmarks/bench_cartpole_lapg.py [--seeds 5] [--iterations 40] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from sb3_lapg import LAPG, DistPG
+from sb3_lapg.callbacks import CommunicationCallback
+from sb3_lapg.wrappers import make_learner_vec_env
+
+SCALES = (1.0, 0.5, 0.25, 0.1, 0.05)
+METHODS = {
+    "DistPG": (DistPG, {}),
+    "LAPG (default: sigma2=0, xi=1/D, D=10)": (LAPG, {}),
+    "LAPG paper-literal (sigma2='batch', c=6)": (LAPG, dict(sigma2="batch")),
+    "LAPG sigma2='batch', c=1": (LAPG, dict(sigma2="batch", sigma2_coef=1.0)),
+}
+
+
+def run(cls, kwargs, seed: int, args, csv_path: str) -> dict:
+    env = make_learner_vec_env("CartPole-v1", len(SCALES), reward_scales=SCALES, seed=seed,
+                               env_kwargs=dict(max_episode_steps=args.horizon))
+    model = cls("MlpPolicy", env, n_steps=args.episodes * args.horizon, learning_rate=args.learning_rate,
+                baseline=not args.no_baseline, estimator=args.estimator, seed=seed,
+                policy_kwargs=dict(net_arch=[32, 32]), **kwargs)
+    model.learn(args.iterations * model.n_steps * len(SCALES), callback=CommunicationCallback(csv_path=csv_path))
+    # unscaled return: each learner's mean return divided by its c_m, averaged over learners
+    unscaled = [info["r"] for info in model.ep_info_buffer]
+    ledger = model.communication
+    return {
+        "final_return": float(np.mean(unscaled[-25:])),
+        "scaled_curve": ledger.mean_returns,
+        "uploads": ledger.total_uploads,
+        "uploads_per_learner": ledger.uploads_per_learner.tolist(),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--iterations", type=int, default=40)
+    parser.add_argument("--horizon", type=int, default=100, help="T, the episode time limit")
+    parser.add_argument("--episodes", type=int, default=10, help="N, episodes per learner per iteration")
+    parser.add_argument("--learning-rate", type=float, default=2.5e-3)
+    parser.add_argument("--estimator", default="gpomdp", choices=("gpomdp", "reinforce"))
+    parser.add_argument("--no-baseline", action="store_true", help="the paper's estimator, no baseline")
+    parser.add_argument("--methods", nargs="*", default=None, help="subset of method names (default: all)")
+    parser.add_argument("--out", default="runs/bench_cartpole_lapg")
+    parser.add_argument("--quick", action="store_true", help="2 seeds, 8 iterations")
+    args = parser.parse_args()
+    if args.quick:
+        args.seeds, args.iterations = 2, 8
+    os.makedirs(args.out, exist_ok=True)
+    methods = {k: v for k, v in METHODS.items() if args.methods is None or k.split()[0] in args.methods or k in
+               args.methods}
+    results: dict[str, list[dict]] = {}
+    start = time.perf_counter()
+    for name, (cls, kwargs) in methods.items():
+        for seed in range(args.seeds):
+            tag = f"{name.split()[0]}_{abs(hash(name)) % 10_000}_seed{seed}"
+            results.setdefault(name, []).append(run(cls, kwargs, seed, args, os.path.join(args.out, f"{tag}.csv")))
+            print(f"  {name} seed {seed}: return {results[name][-1]['final_return']:.1f}, "
+                  f"uploads {results[name][-1]['uploads']}", flush=True)
+    with open(os.path.join(args.out, "results.json"), "w") as f:
+        json.dump({"args": vars(args), "results": results}, f)
+    pg_uploads = np.mean([r["uploads"] for r in results.get("DistPG", [])]) if "DistPG" in results else np.nan
+    print(f"\nCartPole-v1, M={len(SCALES)}, c_m={SCALES}, T={args.horizon}, N={args.episodes}, "
+          f"lr={args.learning_rate}, {args.estimator}, baseline={not args.no_baseline}, {args.iterations} iterations, "
+          f"{args.seeds} seeds, {time.perf_counter() - start:.0f} s")
+    print("| method | final return (unscaled, mean ± std) | total uploads | upload ratio to DistPG |")
+    print("|---|---|---|---|")
+    for name, runs in results.items():
+        ret = np.array([r["final_return"] for r in runs])
+        uploads = np.array([r["uploads"] for r in runs])
+        print(f"| {name} | {ret.mean():.1f} ± {ret.std():.1f} | {uploads.mean():.1f} | "
+              f"{uploads.mean() / pg_uploads:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
