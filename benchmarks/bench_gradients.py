@@ -9,6 +9,7 @@ episode for the variance estimate). Both compute the same numbers (checked here 
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import gymnasium as gym
@@ -63,11 +64,11 @@ def main() -> None:
         obs = th.randn(n_learners, args.n_steps, 4)
         actions = th.randint(0, 2, (n_learners, args.n_steps))
         for k, label in ((1, "learner"), (args.episodes, "episode")):
-            weights = th.randn(n_learners, k, args.n_steps)
-            batched = best_time(lambda: batched_gradients(log_prob, params, obs, actions, weights), repeats)
-            loop = best_time(lambda: loop_gradients(log_prob, params, obs, actions, weights), repeats)
-            same = th.allclose(batched_gradients(log_prob, params, obs, actions, weights),
-                               loop_gradients(log_prob, params, obs, actions, weights), rtol=1e-4, atol=1e-5)
+            data = (params, obs, actions, th.randn(n_learners, k, args.n_steps))
+            batched = best_time(functools.partial(batched_gradients, log_prob, *data), repeats)
+            loop = best_time(functools.partial(loop_gradients, log_prob, *data), repeats)
+            same = th.allclose(batched_gradients(log_prob, *data), loop_gradients(log_prob, *data), rtol=1e-4,
+                               atol=1e-5)
             assert same, "batched and loop gradients differ"
             print(f"{n_learners:>4} {label:>10} {batched:>10.4f} {loop:>10.4f} {loop / batched:>12.1f}x")
 

@@ -27,14 +27,14 @@ class MatrixGame(ParallelEnv):
     def __init__(self) -> None:
         self.possible_agents = ["agent_0", "agent_1"]
         self.agents = []
+        self._observation_space = spaces.Box(0.0, 1.0, (1,), dtype=np.float32)
+        self._action_space = spaces.Discrete(2)
 
-    @functools.cache
     def observation_space(self, agent):
-        return spaces.Box(0.0, 1.0, (1,), dtype=np.float32)
+        return self._observation_space
 
-    @functools.cache
     def action_space(self, agent):
-        return spaces.Discrete(2)
+        return self._action_space
 
     def reset(self, seed=None, options=None):
         self.agents = list(self.possible_agents)
