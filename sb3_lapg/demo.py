@@ -1,0 +1,55 @@
+"""``python -m sb3_lapg.demo``: a short LAPG vs DistPG comparison on CartPole-v1 with 5 heterogeneous learners.
+
+Learner m sees CartPole's reward times c_m = (1, 0.5, 0.25, 0.1, 0.05) (the paper's parallel-RL setting); each
+iteration every learner collects N = 10 episodes of at most T = 100 steps. Prints, per iteration, both methods'
+return and uploads, then a summary. The settings are those of ``benchmarks/bench_cartpole_lapg.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from sb3_lapg import LAPG, DistPG
+from sb3_lapg.wrappers import make_learner_vec_env
+
+SCALES = (1.0, 0.5, 0.25, 0.1, 0.05)
+
+
+def train(cls: type, iterations: int, seed: int):
+    env = make_learner_vec_env("CartPole-v1", len(SCALES), reward_scales=SCALES, seed=seed,
+                               env_kwargs=dict(max_episode_steps=100))
+    model = cls("MlpPolicy", env, n_steps=1000, learning_rate=2.5e-3, baseline=True, seed=seed,
+                policy_kwargs=dict(net_arch=[32, 32]))
+    return model.learn(iterations * 1000 * len(SCALES))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m sb3_lapg.demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--iterations", type=int, default=25, help="iterations per method (default 25)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.iterations < 1:
+        parser.error(f"--iterations={args.iterations} is invalid: it must be >= 1")
+    models = {}
+    for cls in (DistPG, LAPG):
+        start = time.perf_counter()
+        models[cls.__name__] = train(cls, args.iterations, args.seed)
+        print(f"{cls.__name__}: {args.iterations} iterations in {time.perf_counter() - start:.0f} s", flush=True)
+    dist, lapg = models["DistPG"].communication, models["LAPG"].communication
+    print("\niteration | DistPG return | DistPG uploads | LAPG return | LAPG uploads  (return: mean over learners "
+          "of c_m x episode length)")
+    for k in range(0, args.iterations, max(1, args.iterations // 10)):
+        print(f"{k + 1:>9} | {dist.mean_returns[k]:>13.1f} | {dist.uploads_per_iteration[k]:>14} | "
+              f"{lapg.mean_returns[k]:>11.1f} | {lapg.uploads_per_iteration[k]:>12}")
+    for name, model in models.items():
+        episodes = [info["l"] for info in model.ep_info_buffer]
+        ledger = model.communication
+        print(f"{name:>6}: final episode length {np.mean(episodes):6.1f} (max 100, random policy about 22), "
+              f"total uploads {ledger.total_uploads:4d} ({ledger.upload_fraction:.0%} of DistPG's)")
+
+
+if __name__ == "__main__":
+    main()
