@@ -165,14 +165,25 @@ def _write_pid(config: RunConfig, rank: int) -> None:
         file.write(f"{os.getpid()} {os.environ.get('TORCHELASTIC_RESTART_COUNT', '0')}\n")
 
 
-def _init_process_group(config: RunConfig) -> None:
+def _init_process_group(config: RunConfig, rank: int) -> None:
+    """Join the gloo process group through a store whose keys are scoped to torchrun's restart attempt.
+
+    torchrun's agent keeps its store across a restart, and gloo's address exchange then reads the dead
+    attempt's addresses ("connectFullMesh ... Connection refused"); a per-attempt prefix avoids that.
+    """
     # gloo closes a pair when one operation outlives this timeout; our own timeouts are shorter and harmless
     timeout = datetime.timedelta(seconds=max(1800.0, 2 * config.controller_timeout_s))
-    dist.init_process_group("gloo", timeout=timeout)
+    world = int(os.environ["WORLD_SIZE"])
+    agent_store = os.environ.get("TORCHELASTIC_USE_AGENT_STORE") == "True"  # torchrun's agent hosts the store
+    store = dist.TCPStore(os.environ.get("MASTER_ADDR", "127.0.0.1"), int(os.environ.get("MASTER_PORT", "29500")),
+                          world, is_master=not agent_store and rank == 0, timeout=timeout)
+    attempt = os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")
+    dist.init_process_group("gloo", store=dist.PrefixStore(f"sb3_lapg/attempt_{attempt}", store), rank=rank,
+                            world_size=world, timeout=timeout)
 
 
 def _run_controller(config: RunConfig, controller: Controller) -> int:
-    _init_process_group(config)
+    _init_process_group(config, 0)
     link = LinkModel.from_flags(config.link_latency_ms, config.link_bandwidth_mbps)
     log = RunLog(config.logdir, controller.iterations_done, logger_formats(config))
     controller.model.set_logger(log.logger)
@@ -186,7 +197,7 @@ def _run_controller(config: RunConfig, controller: Controller) -> int:
 
 
 def _run_learner(config: RunConfig, step: LearnerStep, rank: int) -> int:
-    _init_process_group(config)
+    _init_process_group(config, rank)
     try:
         code = LearnerLoop(config, step, CountingTransport(rank), step.rule_size).run()
     except LearnerExit as stop:

@@ -30,7 +30,7 @@ _RESERVED = {"self", "policy", "env", "n_envs", "seed", "verbose", "device", "te
              "_init_setup_model", "setting", "stats_window_size"}
 #: RL Zoo keys this runner cannot honour (they would change the environment or the algorithm silently)
 _UNSUPPORTED = ("normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback", "policy_delay")
-_TEXT_HYPERPARAMS = ("estimator", "sigma2")
+_NON_NUMERIC = ("estimator", "sigma2", "baseline")
 _FLOAT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 
 
@@ -268,7 +268,7 @@ def build_config(
     _check_run_options(run_options)
     hyperparams = {k: v for k, v in entry.items() if k not in RUN_KEYS}
     for key, value in hyperparams.items():
-        textual = key in _TEXT_HYPERPARAMS or (key == "xi" and value is None)
+        textual = key in _NON_NUMERIC or (key == "xi" and value is None)
         if not textual and (isinstance(value, bool) or not isinstance(value, (int, float))):
             raise ConfigError(f"{key}={value!r} is invalid: it must be a number (schedules are not supported here)")
     return RunConfig(algo=algo, env_id=env_id, n_learners=int(n_learners), n_timesteps=int(n_timesteps),

@@ -13,6 +13,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 
+from sb3_lapg.common.distributed_pg import DistributedPolicyGradient
 from sb3_lapg.distributed.config import RunConfig
 from sb3_lapg.distributed.factory import (
     build_model,
@@ -54,6 +55,15 @@ def _torch_rng(seed: int) -> Iterator[None]:
     with th.random.fork_rng(devices=[]):
         th.manual_seed(seed)
         yield
+
+
+def _batch_options(model: DistributedPolicyGradient) -> dict[str, bool]:
+    """The options ``DistributedPolicyGradient.train()`` passes to ``learner_batch`` (the replay test in
+    tests/test_distributed.py fails if the two ever disagree)."""
+    options = {"per_episode": model._per_episode_gradients}
+    if hasattr(model, "baseline"):  # the leave-one-out baseline option of newer versions of the core
+        options["baseline"] = bool(model.baseline)
+    return options
 
 
 class LearnerStep:
@@ -112,7 +122,7 @@ class LearnerStep:
                                          buffer.episode_starts.copy(), np.asarray(model._last_episode_starts).copy()))
         model.policy.set_training_mode(True)
         batch = model._setting.learner_batch(buffer, model._last_episode_starts, model.gamma, model.estimator,
-                                             per_episode=model._per_episode_gradients)
+                                             **_batch_options(model))
         fresh, estimated_sigma2 = model._learner_gradients(batch)  # (1, P): this learner's ∇̂_m
         sigma2 = np.zeros(self.config.n_learners)
         sigma2[self.learner] = model._variance(estimated_sigma2)[0]

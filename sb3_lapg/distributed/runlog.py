@@ -43,7 +43,9 @@ class RunLog:
         self.path = os.path.join(logdir, TRAFFIC_CSV)
         kept = []
         if start_iteration > 0 and os.path.exists(self.path):
-            kept = [row for row in read_rows(self.path) if int(row["iteration"]) <= start_iteration]
+            # a row cut short by the crash has empty fields: it is after the checkpoint anyway
+            complete = [row for row in read_rows(self.path) if all(row.get(f) not in (None, "") for f in FIELDS)]
+            kept = [row for row in complete if int(row["iteration"]) <= start_iteration]
         last = kept[-1] if kept else None
         self.cumulative_uploads = int(last["cumulative_uploads"]) if last else 0
         self.cumulative_down = int(last["cumulative_bytes_down"]) if last else 0
