@@ -2,7 +2,7 @@
 
 Every configuration is a real run: M + 1 processes on loopback (gloo), started by
 :func:`sb3_lapg.distributed.launch.spawn_local` (the ranks torchrun would start, without its agent). Times are the
-controller's per-iteration wall clock (``traffic.csv``'s ``wall_s``), median over the iterations after the first;
+controller's per-iteration wall clock (``traffic.csv``'s ``wall_s``), mean over the iterations after the first;
 bytes are those the transport counted. LAPG and DistPG share the seed, the env and every hyper-parameter.
 
     python benchmarks/bench_distributed.py                      # M = 1, 2, 4, 8; then the link model at M = 4
@@ -46,7 +46,7 @@ def run(algo: str, n_learners: int, iterations: int, n_steps: int, root: Path, l
 
     return {
         "algo": algo, "M": n_learners, "iterations": len(rows),
-        "s_per_iter": statistics.median(float(r["wall_s"]) for r in steady),
+        "s_per_iter": statistics.fmean(float(r["wall_s"]) for r in steady),
         "link_s_per_iter": statistics.fmean(float(r["link_delay_s"]) for r in steady),
         "bytes_up": mean("bytes_up"), "bytes_down": mean("bytes_down"),
         "messages_up": mean("messages_up"), "messages_down": mean("messages_down"),
@@ -75,7 +75,7 @@ def table(results: list[dict], title: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--learners", type=int, nargs="+", default=[1, 2, 4, 8])
+    parser.add_argument("--learners", type=int, nargs="*", default=[1, 2, 4, 8], help="M values (none: skip)")
     parser.add_argument("--iterations", type=int, default=12)
     parser.add_argument("--n-steps", type=int, default=128)
     parser.add_argument("--link-learners", type=int, default=4, help="M of the link-model runs (0: skip them)")
@@ -89,7 +89,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         plain = [run(a, m, args.iterations, args.n_steps, root, (0.0, 0.0)) for m in args.learners for a in ALGOS]
-        print(table(plain, "\nloopback, no link model"), flush=True)
+        if plain:
+            print(table(plain, "\nloopback, no link model"), flush=True)
         linked = []
         if args.link_learners > 0:
             link = (args.link_latency_ms, args.link_bandwidth_mbps)
