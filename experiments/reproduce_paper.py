@@ -1,0 +1,135 @@
+"""Reproduce the LAPG paper's Figs. 3–6: four set-ups x {G(PO)MDP, REINFORCE} x {DistPG, LAPG} x 5 seeds.
+
+Usage (from the repository root; resumable: finished runs are skipped, interrupted ones continue from their last
+checkpoint)::
+
+    python experiments/reproduce_paper.py                   # everything, 2 runs at a time
+    python experiments/reproduce_paper.py --jobs 1 --seeds 0 1 --setups coopnav-multiagent-M2
+    python experiments/reproduce_paper.py --smoke           # 2 iterations per run, to a temporary folder
+
+It writes ``<out>/runs/<set-up>/<algo>-<estimator>/seed<k>/communication.csv`` (+ ``config.yml``; models and
+checkpoints are ``*.zip``, not committed), ``<out>/random_returns.csv`` (the uniform-random policy's return per
+set-up, in the same metric), ``<out>/table.md`` and ``<out>/figures/<set-up>.{png,svg}``. Default ``<out>`` is
+``docs/results``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from sb3_lapg.cli import RunSpec, entry_folder, run_all
+from sb3_lapg.config import load_experiment
+from sb3_lapg.plotting import plot_entry
+from sb3_lapg.report import RANDOM_RETURNS, find_runs, markdown_table, read_random_returns, summarize
+
+SETUPS = ("coopnav-parallel-M2", "coopnav-parallel-M5", "coopnav-multiagent-M2", "coopnav-multiagent-M5")
+PAPER_SETUPS = ("coopnav-parallel-M2-paper", "coopnav-multiagent-M2-paper")
+ESTIMATORS = ("gpomdp", "reinforce")
+ALGOS = ("distpg", "lapg")
+CONF = "zoo_configs/{algo}.yml"
+TITLES = {
+    "coopnav-parallel-M2": "Parallel RL, M = 2 (cf. Fig. 3)",
+    "coopnav-parallel-M5": "Parallel RL, M = 5 (cf. Fig. 4)",
+    "coopnav-multiagent-M2": "Multi-agent RL, M = 2 (cf. Fig. 5)",
+    "coopnav-multiagent-M5": "Multi-agent RL, M = 5 (cf. Fig. 6)",
+}
+
+
+def random_policy_return(entry: str, episodes_per_learner: int = 200, seed: int = 12345) -> float:
+    """Mean over learners of the mean episode return of uniformly random actions, in the runs' metric (the
+    learners' scaled rewards, undiscounted)."""
+    experiment = load_experiment(CONF.format(algo="distpg"), entry, "distpg")
+    env = experiment.make_env(seed)
+    env.action_space.seed(seed)
+    env.reset()
+    totals = np.zeros(env.num_envs)
+    returns: list[list[float]] = [[] for _ in range(env.num_envs)]
+    while min(len(r) for r in returns) < episodes_per_learner:
+        actions = np.stack([env.action_space.sample() for _ in range(env.num_envs)])
+        _, rewards, dones, _ = env.step(actions)
+        totals += rewards
+        for i in np.flatnonzero(dones):
+            returns[i].append(totals[i])
+            totals[i] = 0.0
+    env.close()
+    return float(np.mean([np.mean(r) for r in returns]))
+
+
+def write_random_returns(out: str, entries: list[str]) -> dict[str, float]:
+    path = os.path.join(out, RANDOM_RETURNS)
+    known = read_random_returns(path)
+    for entry in entries:
+        if entry not in known:
+            known[entry] = random_policy_return(entry)
+    with open(path, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(("entry", "random_return"))
+        for entry in sorted(known):
+            writer.writerow((entry, f"{known[entry]:.4f}"))
+    return known
+
+
+def make_specs(setups: list[str], seeds: list[int], runs: str, n_timesteps: int | None,
+               estimators: list[str]) -> list[RunSpec]:
+    """Seeds outermost, so that a run cut short still has every (set-up, estimator, algorithm) for the first seeds."""
+    return [
+        RunSpec(conf_file=CONF.format(algo=algo), entry=entry, algo=algo, seed=seed, log_folder=runs,
+                estimator=estimator, n_timesteps=n_timesteps, resume=True, checkpoint_freq=20)
+        for seed in seeds for entry in setups for estimator in estimators for algo in ALGOS
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="docs/results", help="output folder (default docs/results)")
+    parser.add_argument("--setups", nargs="+", default=list(SETUPS), help="config entries to run")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--estimators", nargs="+", default=list(ESTIMATORS), choices=ESTIMATORS)
+    parser.add_argument("--paper-settings", action="store_true",
+                        help="also run the paper's literal settings (*-paper entries, G(PO)MDP, seeds 0 and 1)")
+    parser.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
+    parser.add_argument("--smoke", action="store_true", help="2 iterations per run into a temporary folder")
+    parser.add_argument("--no-train", action="store_true", help="only redo the table and figures")
+    args = parser.parse_args(argv)
+
+    out = tempfile.mkdtemp(prefix="lapg-smoke-") if args.smoke else args.out
+    runs = os.path.join(out, "runs")
+    os.makedirs(runs, exist_ok=True)
+    start = time.time()
+    entries = list(args.setups) + (list(PAPER_SETUPS) if args.paper_settings else [])
+    baselines = write_random_returns(out, entries)
+    print("uniform-random policy return: " + ", ".join(f"{k} {v:.2f}" for k, v in baselines.items()), flush=True)
+    if not args.no_train:
+        specs = []
+        for entry in args.setups:
+            experiment = load_experiment(CONF.format(algo="distpg"), entry, "distpg")
+            n_timesteps = None
+            if args.smoke:
+                n_timesteps = 2 * experiment.n_steps * experiment.make_env(0).num_envs
+            specs += make_specs([entry], args.seeds, runs, n_timesteps, args.estimators)
+        specs.sort(key=lambda s: args.seeds.index(s.seed))
+        if args.paper_settings:
+            specs += make_specs(list(PAPER_SETUPS), args.seeds[:2], runs, None, ["gpomdp"])
+        run_all(specs, args.jobs)
+    found = find_runs(runs)
+    table = markdown_table(summarize(found))
+    with open(os.path.join(out, "table.md"), "w") as file:
+        file.write(table)
+    print(table)
+    for entry in sorted({r.entry for r in found}):
+        paths = [os.path.join(out, "figures", f"{entry_folder(entry)}.{fmt}") for fmt in ("png", "svg")]
+        plot_entry([r for r in found if r.entry == entry], paths, title=TITLES.get(entry, entry),
+                   random_return=baselines.get(entry))
+    print(f"done in {time.time() - start:.0f} s; results under {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+# DistPG (plain distributed policy gradient, Algorithm 1 of the LAPG paper) hyper-parameters, RL Zoo format.
+#
+# The same entries as zoo_configs/lapg.yml without LAPG's own keys (D, xi, sigma2, sigma2_coef), so that
+# `sb3-lapg compare` runs both algorithms on identical set-ups (tests/test_paper_configs.py checks it).
+# See zoo_configs/lapg.yml for the paper's settings and why the main entries differ from them.
+
+# ---------------------------------------------------------------------------------------------- parallel RL
+# M learners, each its own copy of an M-agent world with the joint action; learner m's reward is times c_m.
+coopnav-parallel-M2:
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 2                       # M = 2 learners
+  n_timesteps: 80000              # K = 200 iterations
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU)"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20}
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.2]
+  learning_rate: 0.003            # paper: 0.01 (does not learn, see above)
+  baseline: true                  # paper: none
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+coopnav-parallel-M5:
+  # Paper: each of the 5 learners solves a 5-agent world. With the 5-agent joint action (a team reward of 5
+  # agents) PG did not move in 160 iterations here (-47.5 -> -47.3, entry coopnav-parallel-M5-N5); this entry gives
+  # every learner a 2-agent world so that the 5-learner comparison of Fig. 4 is measurable in our budget.
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 5                       # M = 5 learners
+  n_timesteps: 150000             # K = 150 iterations
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20}   # paper: N: 5
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.5, 0.2, 0.1, 0.05]
+  learning_rate: 0.003
+  baseline: true
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+coopnav-parallel-M5-N5:
+  # The paper's M = 5 parallel set-up literally (5-agent worlds); does not learn within 300 iterations here.
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 5
+  n_timesteps: 300000             # K = 300 iterations
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  env_kwargs: {N: 5, reward: lapg, max_cycles: 20}
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.5, 0.2, 0.1, 0.05]
+  learning_rate: 0.003
+  baseline: true
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+# --------------------------------------------------------------------------------------------- multi-agent RL
+# One shared M-agent world; the learners are the agents (own networks, MultiAgentPolicy); agent m's reward is
+# times c_m (env_kwargs.reward_coefs). n_envs = 1 world copy: N = 10 episodes of it per iteration.
+coopnav-multiagent-M2:
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 1
+  n_timesteps: 48000              # K = 120 iterations (M = 2 agent sub-envs)
+  policy: MultiAgentPolicy
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU)"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.2]}
+  vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
+  learning_rate: 0.003
+  baseline: true
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+coopnav-multiagent-M5:
+  # Paper: N = 10 episodes per learner. With one world copy (N = 10) PG stayed flat for 120 iterations here
+  # (-9.5 -> -9.8); 8 copies (N = 80 episodes of the shared world per iteration, the same n_steps) learn.
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 8                       # world copies (paper: 1)
+  n_timesteps: 640000             # K = 80 iterations (8 copies x 5 agent sub-envs x 200 steps)
+  policy: MultiAgentPolicy
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
+  vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
+  learning_rate: 0.003
+  baseline: true
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+# ------------------------------------------------------------------------- the paper's literal settings
+# stepsize 0.01, no baseline: kept so that the negative result can be re-run (it does not learn).
+coopnav-parallel-M2-paper:
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 2
+  n_timesteps: 60000              # K = 150
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20}
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.2]
+  learning_rate: 0.01
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+coopnav-multiagent-M2-paper:
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 1
+  n_timesteps: 60000              # K = 150
+  policy: MultiAgentPolicy
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.2]}
+  vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
+  learning_rate: 0.01
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+# ------------------------------------------------------------------------------------- Gymnasium classics
+# M = 5 heterogeneous learners (reward scales), episodes cut at T = 100 (CartPole) / T = 200 (Pendulum).
+CartPole-v1:
+  n_envs: 5
+  n_timesteps: 250000             # K = 50 iterations of 5 x 1000 steps
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[32, 32], activation_fn=nn.ReLU)"
+  env_kwargs: {max_episode_steps: 100}
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.5, 0.2, 0.1, 0.05]
+  learning_rate: 0.001
+  baseline: true
+  n_steps: 1000                   # N = 10 episodes of at most T = 100 steps
+  gamma: 0.99
+  estimator: gpomdp
+
+Pendulum-v1:
+  n_envs: 5
+  n_timesteps: 1000000            # K = 100 iterations of 5 x 2000 steps (not tuned: a working example)
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, log_std_init=-0.5)"
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.5, 0.2, 0.1, 0.05]
+  learning_rate: 0.0001
+  baseline: true
+  n_steps: 2000                   # N = 10 episodes of T = 200 steps (Pendulum's time limit)
+  gamma: 0.99
+  estimator: gpomdp
