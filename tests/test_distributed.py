@@ -17,6 +17,7 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 
 from sb3_lapg import LAPG
+from sb3_lapg.common.distributed_pg import DistributedPolicyGradient
 from sb3_lapg.distributed import build_config, simulate
 from sb3_lapg.distributed.cli import main
 from sb3_lapg.distributed.config import allowed_hyperparams
@@ -63,7 +64,7 @@ def torchrun(args: list[str], cwd: Path, *launcher: str, timeout: float = RUN_TI
     return subprocess.CompletedProcess(command, proc.returncode, out, err)
 
 
-def load(logdir: Path) -> LAPG | object:
+def load(logdir: Path) -> DistributedPolicyGradient:
     config = config_for("lapg", logdir)
     return Controller(config, str(logdir / CHECKPOINT)).model
 
@@ -112,7 +113,8 @@ def test_distributed_run_equals_simulation(lapg_runs: dict[str, Path]) -> None:
     assert all(th.equal(dist_momentum[i]["momentum_buffer"], sim_momentum[i]["momentum_buffer"]) for i in sim_momentum)
     assert dist_model.num_timesteps == sim_model.num_timesteps == M * N_STEPS * ITERATIONS
     # θ moved: the comparison is not between two untouched initialisations
-    fresh = build_model(config_for("lapg", lapg_runs["sim"]), SpacesVecEnv(M, *probe_spaces(config_for("lapg", "x"))))
+    config = config_for("lapg", lapg_runs["sim"])
+    fresh = build_model(config, SpacesVecEnv(M, *probe_spaces(config)))
     assert not th.equal(get_theta(fresh), get_theta(dist_model))
 
 
