@@ -5,7 +5,7 @@ collects N episodes per iteration (n_steps = N·T). Prints, per method, the fina
 iterations of the mean over learners of the UNSCALED episode return, averaged over seeds ± std), total uploads and
 the upload ratio to DistPG. Writes per-iteration CSVs under ``--out``.
 
-    python benchmarks/bench_cartpole_lapg.py [--seeds 5] [--iterations 40] [--quick]
+    python benchmarks/bench_cartpole_lapg.py [--seeds 5] [--iterations 25] [--methods ...] [--quick]
 """
 
 from __future__ import annotations
@@ -22,12 +22,14 @@ from sb3_lapg.callbacks import CommunicationCallback
 from sb3_lapg.wrappers import make_learner_vec_env
 
 SCALES = (1.0, 0.5, 0.25, 0.1, 0.05)
+# id: (description, class, extra arguments)
 METHODS = {
-    "DistPG": (DistPG, {}),
-    "LAPG (default: sigma2=0, xi=1/D, D=10)": (LAPG, {}),
-    "LAPG paper-literal (sigma2='batch', c=6)": (LAPG, dict(sigma2="batch")),
-    "LAPG sigma2='batch', c=1": (LAPG, dict(sigma2="batch", sigma2_coef=1.0)),
+    "distpg": ("DistPG", DistPG, {}),
+    "lapg": ("LAPG default (sigma2=0, xi=1/D, D=10)", LAPG, {}),
+    "lapg-literal": ("LAPG paper-literal (sigma2='batch', c=6)", LAPG, dict(sigma2="batch")),
+    "lapg-batch-c1": ("LAPG sigma2='batch', c=1", LAPG, dict(sigma2="batch", sigma2_coef=1.0)),
 }
+DEFAULT_METHODS = ("distpg", "lapg", "lapg-literal")
 
 
 def run(cls, kwargs, seed: int, args, csv_path: str) -> dict:
@@ -51,27 +53,29 @@ def run(cls, kwargs, seed: int, args, csv_path: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--iterations", type=int, default=40)
+    parser.add_argument("--iterations", type=int, default=25)
     parser.add_argument("--horizon", type=int, default=100, help="T, the episode time limit")
     parser.add_argument("--episodes", type=int, default=10, help="N, episodes per learner per iteration")
     parser.add_argument("--learning-rate", type=float, default=2.5e-3)
     parser.add_argument("--estimator", default="gpomdp", choices=("gpomdp", "reinforce"))
     parser.add_argument("--no-baseline", action="store_true", help="the paper's estimator, no baseline")
-    parser.add_argument("--methods", nargs="*", default=None, help="subset of method names (default: all)")
+    parser.add_argument("--methods", nargs="*", default=DEFAULT_METHODS, choices=tuple(METHODS),
+                        help=f"methods to run (default: {' '.join(DEFAULT_METHODS)})")
     parser.add_argument("--out", default="runs/bench_cartpole_lapg")
     parser.add_argument("--quick", action="store_true", help="2 seeds, 8 iterations")
     args = parser.parse_args()
     if args.quick:
         args.seeds, args.iterations = 2, 8
     os.makedirs(args.out, exist_ok=True)
-    methods = {k: v for k, v in METHODS.items() if args.methods is None or k.split()[0] in args.methods or k in
-               args.methods}
     results: dict[str, list[dict]] = {}
     start = time.perf_counter()
-    for name, (cls, kwargs) in methods.items():
+    for method in args.methods:
+        name, cls, kwargs = METHODS[method]
         for seed in range(args.seeds):
-            tag = f"{name.split()[0]}_{abs(hash(name)) % 10_000}_seed{seed}"
-            results.setdefault(name, []).append(run(cls, kwargs, seed, args, os.path.join(args.out, f"{tag}.csv")))
+            csv_path = os.path.join(args.out, f"{method}_seed{seed}.csv")
+            if os.path.exists(csv_path):
+                os.remove(csv_path)
+            results.setdefault(name, []).append(run(cls, kwargs, seed, args, csv_path))
             print(f"  {name} seed {seed}: return {results[name][-1]['final_return']:.1f}, "
                   f"uploads {results[name][-1]['uploads']}", flush=True)
     with open(os.path.join(args.out, "results.json"), "w") as f:

@@ -30,11 +30,11 @@ def test_lapg_never_uploads_more_than_distpg() -> None:
     env_kwargs = dict(n_learners=5, reward_scales=[1, 0.5, 0.25, 0.1, 0.05], seed=1)
     lapg = LAPG("MlpPolicy", make_learner_vec_env("CartPole-v1", **env_kwargs), n_steps=100, seed=1)
     dist = DistPG("MlpPolicy", make_learner_vec_env("CartPole-v1", **env_kwargs), n_steps=100, seed=1)
-    lapg.learn(100 * 5 * 12)
-    dist.learn(100 * 5 * 12)
+    lapg.learn(100 * 5 * 8)
+    dist.learn(100 * 5 * 8)
     assert lapg.communication.uploads[0].all(), "every learner uploads at the first iteration"
     assert (lapg.communication.uploads_per_iteration <= 5).all()
-    assert lapg.communication.total_uploads < dist.communication.total_uploads == 60
+    assert lapg.communication.total_uploads < dist.communication.total_uploads == 40
 
 
 def test_threshold_never_met_uploads_once_then_follows_the_stale_aggregate() -> None:

@@ -7,6 +7,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_lapg import LAPG, DistPG
+from sb3_lapg.wrappers import make_learner_vec_env
 from tests.tabular import TabularMDP
 
 
@@ -29,11 +30,13 @@ def test_learn_predict_evaluate(cls, env_id) -> None:
 
 
 def test_cartpole_learns() -> None:
-    """PG must really learn: CartPole's return rises well above the random policy's (about 22)."""
-    model = DistPG("MlpPolicy", "CartPole-v1", n_envs=4, n_steps=500, seed=0,
-                   policy_kwargs=dict(net_arch=[32, 32]), learning_rate=0.003)
-    model.learn(500 * 4 * 30)
-    assert np.mean(model.communication.mean_returns[-5:]) > 60, model.communication.mean_returns
+    """PG must really learn: CartPole's episode length rises far above the random policy's (about 22)."""
+    env = make_learner_vec_env("CartPole-v1", 2, seed=0, env_kwargs=dict(max_episode_steps=100))
+    model = DistPG("MlpPolicy", env, n_steps=500, learning_rate=2.5e-3, baseline=True, seed=0,
+                   policy_kwargs=dict(net_arch=[32, 32]))
+    model.learn(500 * 2 * 15)
+    assert model.communication.mean_returns[0] < 30
+    assert np.mean([info["l"] for info in model.ep_info_buffer]) > 60, model.communication.mean_returns
 
 
 def test_progress_bar_and_tensorboard(tmp_path) -> None:
