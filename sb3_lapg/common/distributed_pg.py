@@ -25,7 +25,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.vec_env import VecEnv
 from torch.func import functional_call
 
-from sb3_lapg.common.estimators import ESTIMATORS, Estimator, batched_gradients, episode_ids, score_weights
+from sb3_lapg.common.estimators import ESTIMATORS, Estimator, batched_gradients
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.policies import MultiAgentPolicy
 from sb3_lapg.common.rules import CommunicationRule
@@ -316,4 +316,4 @@ def _validate_common_args(
         raise ValueError(f"n_envs={n_envs!r} is invalid: it must be an integer >= 1 (the number of learners M)")
 
 
-__all__ = ["DistributedPolicyGradient", "episode_ids", "score_weights"]
+__all__ = ["DistributedPolicyGradient"]

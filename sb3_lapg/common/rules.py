@@ -21,10 +21,6 @@ class CommunicationRule(ABC):
     def threshold(self, learning_rate: float, sigma2: np.ndarray) -> np.ndarray:
         """Right-hand side of the upload test per learner, ``(M,)``: learner m uploads iff ‖δ∇_m‖² ≥ it."""
 
-    def select(self, innovation_sq: np.ndarray, learning_rate: float, sigma2: np.ndarray) -> np.ndarray:
-        """Boolean upload mask ``(M,)`` for squared innovation norms ``innovation_sq``."""
-        return np.asarray(innovation_sq) >= self.threshold(learning_rate, sigma2)
-
     def observe_step(self, step_sq_norm: float) -> None:
         """Record ‖θ^{k+1} − θ^k‖² after the controller's update (rules with memory override this)."""
         return None
