@@ -276,7 +276,10 @@ def test_yaml_config(tmp_path: Path) -> None:
     conf.write_text(
         "CartPole-v1:\n  n_envs: 2\n  n_timesteps: 256\n  policy: MlpPolicy\n"
         "  policy_kwargs: {net_arch: [16], activation_fn: ReLU}\n  learning_rate: 2e-3\n  n_steps: 64\n  xi: 1\n"
-        "evil:\n  policy_kwargs: \"dict(net_arch=[__import__('os').getpid()])\"\n"
+        "short:\n  env_id: CartPole-v1\n  n_envs: 2\n  n_timesteps: 256\n  n_steps: 64\n"
+        "  learning_rate: lin_0.002\n  reward_scales: [1.0, 0.5]\n"
+        "  env_wrapper:\n    - gymnasium.wrappers.TimeLimit: {max_episode_steps: 8}\n"
+        "evil:\n  env_id: CartPole-v1\n  policy_kwargs: \"dict(net_arch=[__import__('os').getpid()])\"\n"
     )
     config = build_config(algo="lapg", env_id="CartPole-v1", n_learners=None, n_timesteps=None, seed=0,
                           conf_file=str(conf), config_name=None, hp=["xi=0.5"])
@@ -287,7 +290,7 @@ def test_yaml_config(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="n_envs=2 in the config but the run has M=3"):
         build_config(algo="lapg", env_id="CartPole-v1", n_learners=3, n_timesteps=None, seed=0, conf_file=str(conf),
                      config_name=None, hp=[])
-    with pytest.raises(ValueError, match="policy_kwargs=.* must be a mapping"):
+    with pytest.raises(ValueError, match="policy_kwargs .*: unsupported expression"):
         build_config(algo="lapg", env_id="CartPole-v1", n_learners=2, n_timesteps=10, seed=0, conf_file=str(conf),
                      config_name="evil", hp=[])
     with pytest.raises(ValueError, match="--config-name 'nope' is not in"):
@@ -296,3 +299,13 @@ def test_yaml_config(tmp_path: Path) -> None:
     assert main(["--simulate", "--algo", "lapg", "--env", "CartPole-v1", "-conf", str(conf), "-f",
                  str(tmp_path / "run")]) == 0
     assert len(read_rows(tmp_path / "run" / "traffic.csv")) == 2
+    # an experiment-named entry: the env wrapper reaches every learner (episodes end at 8 steps) and the lin_
+    # schedule drives α (DistPG: LAPG's trigger divides by α², which a lin_ schedule makes 0 at the last iteration)
+    short = build_config(algo="distpg", env_id="CartPole-v1", n_learners=2, n_timesteps=None, seed=0,
+                         conf_file=str(conf), config_name="short", hp=[], logdir=str(tmp_path / "short"))
+    assert short.reward_scales == [1.0, 0.5] and repr(short.hyperparams["learning_rate"]) == "lin_0.002"
+    sim = simulate(short)
+    assert all(r.mean_return <= 8 for r in sim.results)
+    assert list(sim.learners[1].env.reward_scales) == [0.5] and list(sim.learners[0].env.reward_scales) == [1.0]
+    rates = [float(r["train/learning_rate"]) for r in read_rows(tmp_path / "short" / "sb3" / "progress.csv")]
+    assert rates == pytest.approx([0.002 * 0.5, 0.0])

@@ -1,8 +1,8 @@
 """The run configuration of a distributed LAPG/DistPG run, from the command line and an RL-Zoo-style YAML file.
 
-A minimal, safe loader: YAML through ``yaml.safe_load``, ``--hp key=value`` values through ``json.loads`` or
-``yaml.safe_load``; nothing is ever ``eval``-ed. Class names in ``policy_kwargs`` (``activation_fn``,
-``optimizer_class``) are looked up by name in ``torch.nn`` / ``torch.optim`` only.
+YAML entries go through the package's own safe loader, :mod:`sb3_lapg.config` (``yaml.safe_load``, allow-listed
+classes, ``file:line`` in errors), so a file means the same to ``sb3-lapg`` and to this runner. ``--hp key=value``
+values are read with ``json.loads`` or ``yaml.safe_load``. Nothing is ever ``eval``-ed.
 """
 
 from __future__ import annotations
@@ -10,31 +10,26 @@ from __future__ import annotations
 import inspect
 import json
 import math
-import re
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import torch as th
+import gymnasium as gym
 import yaml
 
+from sb3_lapg import config as core_config
 from sb3_lapg.common.distributed_pg import DistributedPolicyGradient
-from sb3_lapg.distpg import DistPG
-from sb3_lapg.lapg import LAPG
 
-ALGOS: dict[str, type[DistributedPolicyGradient]] = {"lapg": LAPG, "distpg": DistPG}
+ALGOS: dict[str, type[DistributedPolicyGradient]] = core_config.ALGOS
 
-#: keys of a YAML entry that are not algorithm hyper-parameters
-RUN_KEYS = ("n_envs", "n_timesteps", "policy", "policy_kwargs", "env_kwargs", "reward_scales")
-#: constructor arguments the runner sets itself
-_RESERVED = {"self", "policy", "env", "n_envs", "seed", "verbose", "device", "tensorboard_log", "policy_kwargs",
-             "_init_setup_model", "setting", "stats_window_size"}
-#: RL Zoo keys this runner cannot honour (they would change the environment or the algorithm silently)
-_UNSUPPORTED = ("normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback", "policy_delay")
-_NON_NUMERIC = ("estimator", "sigma2", "baseline")
-_FLOAT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+#: keys only this runner knows (the core loader would reject them): learner m's reward scale c_m
+DIST_KEYS = ("reward_scales",)
+#: hyper-parameters that are not numbers
+_NON_NUMERIC = ("estimator", "sigma2", "baseline", "setting")
+Wrapper = tuple[Callable[..., Any], dict[str, Any]]
 
 
-class ConfigError(ValueError):
+class ConfigError(core_config.ConfigError):
     """A user mistake in the command line or the config file; its message is one line naming the culprit."""
 
 
@@ -52,6 +47,7 @@ class RunConfig:
     :param env_kwargs: keyword arguments of ``gymnasium.make``.
     :param hyperparams: algorithm arguments (``learning_rate``, ``n_steps``, ``gamma``, ``D``, ``xi``, ...).
     :param reward_scales: c_m, learner m's reward multiplier (heterogeneous losses ℓ_m); ``None``: all 1.
+    :param env_wrappers: gym wrappers of every learner's env, ``[(callable, kwargs), ...]`` (YAML ``env_wrapper``).
     :param logdir: where the controller writes its CSVs, TensorBoard events and checkpoint.
     :param learner_timeout_s: how long the controller waits for a learner's report and upload in one iteration.
     :param controller_timeout_s: how long a learner waits for the controller before it exits.
@@ -74,6 +70,7 @@ class RunConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     hyperparams: dict[str, Any] = field(default_factory=dict)
     reward_scales: list[float] | None = None
+    env_wrappers: list[Wrapper] = field(default_factory=list)
     logdir: str = "logs/distributed"
     learner_timeout_s: float = 60.0
     controller_timeout_s: float = 600.0
@@ -104,7 +101,10 @@ class RunConfig:
         keys = ("algo", "env_id", "n_learners", "seed", "policy", "policy_kwargs", "env_kwargs", "hyperparams",
                 "reward_scales")
         data = asdict(self)
-        return {key: repr(data[key]) for key in keys}
+        out = {key: repr(data[key]) for key in keys}
+        # a function's repr holds its address; its dotted name is stable across processes and restarts
+        out["env_wrappers"] = repr([(f"{fn.__module__}.{fn.__qualname__}", kwargs) for fn, kwargs in self.env_wrappers])
+        return out
 
 
 # ------------------------------------------------------------------------------------------------ parsing
@@ -115,7 +115,7 @@ def parse_value(text: str) -> Any:
     except ValueError:
         pass
     try:
-        return _coerce_number(yaml.safe_load(text))
+        return core_config.coerce_number(yaml.safe_load(text))
     except yaml.YAMLError as error:
         raise ConfigError(f"--hp value {text!r} is not valid JSON or YAML ({_first_line(error)})") from None
 
@@ -132,69 +132,55 @@ def parse_hp(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def load_yaml_entry(path: str, name: str) -> dict[str, Any]:
-    """Entry ``name`` of an RL-Zoo-style YAML file (top-level keys are env ids or experiment names)."""
-    try:
-        with open(path) as file:
-            data = yaml.safe_load(file)
-    except OSError as error:
-        raise ConfigError(f"-conf {path!r} cannot be read: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        raise ConfigError(f"-conf {path!r} is not valid YAML: {_first_line(error)}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"-conf {path!r} must map entry names to mappings; got {type(data).__name__}")
-    if name not in data:
-        raise ConfigError(f"--config-name {name!r} is not in {path!r}; its entries are {sorted(map(str, data))}")
-    entry = data[name]
-    if not isinstance(entry, dict):
-        raise ConfigError(f"entry {name!r} of {path!r} must be a mapping of hyper-parameters; got {entry!r}")
-    return {str(k): _coerce_number(v) for k, v in entry.items()}
-
-
-def _coerce_number(value: Any) -> Any:
-    # PyYAML (YAML 1.1) reads 1e-3 as a string; hyper-parameters written that way are meant as numbers
-    if isinstance(value, str) and _FLOAT.match(value.strip()):
-        return float(value)
-    return value
-
-
 def _first_line(error: BaseException) -> str:
-    return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-
-
-def _resolve_class(name: Any, module: Any, key: str, base: type) -> type:
-    if isinstance(name, type) and issubclass(name, base):
-        return name
-    text = str(name).split(".")[-1]
-    by_lower = {attr.lower(): attr for attr in dir(module)}
-    candidate = getattr(module, by_lower.get(text.lower(), text), None)
-    if not (isinstance(candidate, type) and issubclass(candidate, base)):
-        raise ConfigError(f"policy_kwargs.{key}={name!r} is invalid: expected the name of a class in "
-                          f"{module.__name__} (e.g. {'ReLU' if base is th.nn.Module else 'SGD'})")
-    return candidate
-
-
-def resolve_policy_kwargs(value: Any) -> dict[str, Any]:
-    """``policy_kwargs`` as a mapping with ``activation_fn``/``optimizer_class`` names turned into classes."""
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        raise ConfigError(f"policy_kwargs={value!r} is invalid: it must be a mapping (RL Zoo's string form is "
-                          "evaluated code, which this loader refuses)")
-    kwargs = dict(value)
-    if "activation_fn" in kwargs:
-        kwargs["activation_fn"] = _resolve_class(kwargs["activation_fn"], th.nn, "activation_fn", th.nn.Module)
-    if "optimizer_class" in kwargs:
-        kwargs["optimizer_class"] = _resolve_class(kwargs["optimizer_class"], th.optim, "optimizer_class",
-                                                   th.optim.Optimizer)
-    if "optimizer_kwargs" in kwargs and not isinstance(kwargs["optimizer_kwargs"], dict):
-        raise ConfigError(f"policy_kwargs.optimizer_kwargs={kwargs['optimizer_kwargs']!r} must be a mapping")
-    return kwargs
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 def allowed_hyperparams(algo: str) -> list[str]:
-    params = inspect.signature(ALGOS[algo].__init__).parameters
-    return sorted(name for name in params if name not in _RESERVED)
+    """Algorithm arguments a config or ``--hp`` may set."""
+    return core_config.algo_arguments(algo)
+
+
+def _check_hp(hp: dict[str, Any], algo: str) -> None:
+    """``--hp`` pairs, checked here so the message names ``--hp`` (the core loader would name a file line)."""
+    valid = sorted({*core_config.RUN_KEYS, *DIST_KEYS, *allowed_hyperparams(algo)})
+    for key, value in hp.items():
+        if key not in valid:
+            raise ConfigError(f"--hp {key}: hyper-parameter {key!r} is unknown for --algo {algo}; allowed: {valid}")
+        if key in allowed_hyperparams(algo) and not _numeric_ok(key, value):
+            raise ConfigError(f"--hp {key}={value!r} is invalid: it must be a number")
+
+
+def _numeric_ok(key: str, value: Any) -> bool:
+    if key in _NON_NUMERIC or (key == "xi" and value is None):
+        return True
+    if key == "learning_rate" and (callable(value) or (isinstance(value, str) and value.startswith("lin_"))):
+        return True  # RL Zoo's lin_<x> schedule, resolved by the core loader
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _entry(algo: str, env_id: str, conf_file: str | None, config_name: str | None,
+           hp: dict[str, Any]) -> tuple[core_config.ExperimentConfig, dict[str, Any]]:
+    """The validated entry (the YAML one, or an empty one for ``env_id``) with ``--hp`` applied; and the values
+    of :data:`DIST_KEYS`, taken out before the core loader sees them."""
+    if conf_file is not None:
+        file = core_config.read_config_file(conf_file)
+        name = config_name or env_id
+        if name not in file.data:
+            raise ConfigError(f"--config-name {name!r} is not in {conf_file!r}; its entries are {sorted(file.data)}")
+    elif config_name is not None:
+        raise ConfigError(f"--config-name {config_name!r} needs -conf FILE")
+    else:
+        file, name = core_config.ConfigFile("--hp", {env_id: {}}, {}), env_id
+    entry = dict(file.data[name])
+    overrides = dict(hp)
+    extras = {key: overrides.pop(key, entry.pop(key, None)) for key in DIST_KEYS}
+    scoped = core_config.ConfigFile(file.path, {**file.data, name: entry}, file.lines)
+    experiment = core_config.build_experiment(scoped, name, algo, overrides=overrides)
+    if experiment.env_id != env_id:
+        raise ConfigError(f"--env {env_id!r} differs from env_id={experiment.env_id!r} of entry {name!r}")
+    return experiment, {**entry, **overrides, **extras}
 
 
 def build_config(
@@ -217,63 +203,52 @@ def build_config(
         raise ConfigError(f"--algo {algo!r} is invalid: allowed values are {sorted(ALGOS)}")
     if not env_id:
         raise ConfigError("--env is required (a registered Gymnasium env id, e.g. CartPole-v1)")
-    entry: dict[str, Any] = {}
-    if conf_file is not None:
-        entry = load_yaml_entry(conf_file, config_name or env_id)
-    elif config_name is not None:
-        raise ConfigError(f"--config-name {config_name!r} needs -conf FILE")
-    entry.update(parse_hp(hp))
-    for key in _UNSUPPORTED:
-        if key in entry:
-            raise ConfigError(f"{key}={entry[key]!r} is not supported by the distributed runner; remove it")
-    allowed = allowed_hyperparams(algo)
-    unknown = sorted(set(entry) - set(RUN_KEYS) - set(allowed))
-    if unknown:
-        raise ConfigError(f"hyper-parameter {unknown[0]!r} is unknown for --algo {algo}; allowed: "
-                          f"{sorted([*allowed, *RUN_KEYS])}")
-
-    n_envs = entry.get("n_envs")
-    if n_envs is not None and (not _is_int(n_envs) or n_envs < 1):
-        raise ConfigError(f"n_envs={n_envs!r} is invalid: it must be an integer >= 1 (the number of learners M)")
+    if env_id not in gym.registry:
+        raise ConfigError(f"--env {env_id!r} is not a registered Gymnasium env id")
+    overrides = parse_hp(hp)
+    _check_hp(overrides, algo)
+    experiment, given = _entry(algo, env_id, conf_file, config_name, overrides)
+    if experiment.vec_env_wrappers or experiment.callbacks:
+        raise ConfigError("vec_env_wrapper and callback are not supported by the distributed runner (each learner "
+                          "owns a one-env VecEnv, the controller none); remove them")
+    if given.get("setting", "auto") not in ("auto", "parallel"):
+        raise ConfigError(f"setting={given['setting']!r} is invalid for the distributed runner: only the parallel "
+                          "setting (one env per learner process) is supported")
+    if "n_envs" in given:
+        n_envs = experiment.n_envs
+        if n_learners is None:
+            n_learners = n_envs
+        elif n_envs != n_learners:
+            raise ConfigError(f"n_envs={n_envs} in the config but the run has M={n_learners} learners; launch "
+                              f"{n_envs + 1} processes (--nproc-per-node {n_envs + 1}) or drop n_envs")
     if n_learners is None:
-        if n_envs is None:
-            raise ConfigError("the number of learners is unknown: pass --n-learners M (or n_envs in the config)")
-        n_learners = int(n_envs)
-    elif n_envs is not None and n_envs != n_learners:
-        raise ConfigError(f"n_envs={n_envs} in the config but the run has M={n_learners} learners; launch "
-                          f"{n_envs + 1} processes (--nproc-per-node {n_envs + 1}) or drop n_envs")
+        raise ConfigError("the number of learners is unknown: pass --n-learners M (or n_envs in the config)")
     if n_timesteps is None:
-        n_timesteps = entry.get("n_timesteps")
-        if n_timesteps is None:
+        if "n_timesteps" not in given:
             raise ConfigError("--n-timesteps is required (or n_timesteps in the config entry)")
-        n_timesteps = int(n_timesteps) if isinstance(n_timesteps, float) and n_timesteps.is_integer() else n_timesteps
+        n_timesteps = experiment.n_timesteps
     if not _is_int(n_timesteps) or n_timesteps < 1:
         raise ConfigError(f"--n-timesteps {n_timesteps!r} is invalid: it must be an integer >= 1")
     if not _is_int(seed) or seed < 0:
         raise ConfigError(f"--seed {seed!r} is invalid: it must be an integer >= 0")
-    policy = entry.get("policy", "MlpPolicy")
-    if policy not in ("MlpPolicy", "CnnPolicy", "MultiInputPolicy"):
-        raise ConfigError(f"policy={policy!r} is invalid for the distributed runner (parallel setting): allowed "
-                          "'MlpPolicy', 'CnnPolicy', 'MultiInputPolicy'")
-    env_kwargs = entry.get("env_kwargs") or {}
-    if not isinstance(env_kwargs, dict):
-        raise ConfigError(f"env_kwargs={env_kwargs!r} is invalid: it must be a mapping")
-    scales = entry.get("reward_scales")
+    if experiment.policy not in ("MlpPolicy", "CnnPolicy", "MultiInputPolicy"):
+        raise ConfigError(f"policy={experiment.policy!r} is invalid for the distributed runner (parallel setting): "
+                          "allowed 'MlpPolicy', 'CnnPolicy', 'MultiInputPolicy'")
+    scales = given.get("reward_scales")
     if scales is not None:
         if not isinstance(scales, list) or len(scales) != n_learners:
             raise ConfigError(f"reward_scales={scales!r} is invalid: it must be a list of {n_learners} numbers > 0")
         if not all(isinstance(c, (int, float)) and not isinstance(c, bool) and c > 0 for c in scales):
             raise ConfigError(f"reward_scales={scales!r} is invalid: every entry must be a number > 0")
         scales = [float(c) for c in scales]
+    for key, value in experiment.hyperparams.items():
+        if not _numeric_ok(key, value):
+            raise ConfigError(f"{key}={value!r} is invalid: it must be a number")
     _check_run_options(run_options)
-    hyperparams = {k: v for k, v in entry.items() if k not in RUN_KEYS}
-    for key, value in hyperparams.items():
-        textual = key in _NON_NUMERIC or (key == "xi" and value is None)
-        if not textual and (isinstance(value, bool) or not isinstance(value, (int, float))):
-            raise ConfigError(f"{key}={value!r} is invalid: it must be a number (schedules are not supported here)")
     return RunConfig(algo=algo, env_id=env_id, n_learners=int(n_learners), n_timesteps=int(n_timesteps),
-                     seed=int(seed), policy=policy, policy_kwargs=resolve_policy_kwargs(entry.get("policy_kwargs")),
-                     env_kwargs=dict(env_kwargs), hyperparams=hyperparams, reward_scales=scales, **run_options)
+                     seed=int(seed), policy=experiment.policy, policy_kwargs=dict(experiment.policy_kwargs),
+                     env_kwargs=dict(experiment.env_kwargs), hyperparams=dict(experiment.hyperparams),
+                     reward_scales=scales, env_wrappers=list(experiment.env_wrappers), **run_options)
 
 
 def _is_int(value: Any) -> bool:

@@ -58,8 +58,17 @@ def probe_spaces(config: RunConfig) -> tuple[gym.Space, gym.Space]:
 
 
 def make_learner_env(config: RunConfig, learner: int) -> VecEnv:
-    """Learner m's own environment: a one-env VecEnv (with ``Monitor``), its reward scaled by c_m if given."""
-    venv = make_vec_env(config.env_id, n_envs=1, env_kwargs=config.env_kwargs)
+    """Learner m's own environment: a one-env VecEnv (``Monitor``, then the config's gym wrappers), its reward
+    scaled by c_m if given."""
+    wrappers = config.env_wrappers
+
+    def wrap(env: gym.Env) -> gym.Env:
+        for fn, kwargs in wrappers:
+            env = fn(env, **kwargs)
+        return env
+
+    venv = make_vec_env(config.env_id, n_envs=1, env_kwargs=config.env_kwargs,
+                        wrapper_class=wrap if wrappers else None)
     if config.reward_scales is not None:
         venv = LearnerRewardScale(venv, [config.reward_scales[learner]])
     return venv
