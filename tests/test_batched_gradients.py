@@ -74,8 +74,32 @@ def test_batched_equals_loop_multidiscrete_with_episode_gradients() -> None:
     captured = capture_batch(model)
     model.learn(25 * 3)
     batch = captured["batch"]
-    assert batch.weights.shape[1] == 5  # five 5-step episodes per learner
+    assert batch.per_episode and batch.weights.shape[0] == 15  # one group per 5-step episode, 5 per learner
     loop = loop_gradients(reference_log_prob(model), captured["params"], batch.observations, batch.actions,
                           batch.weights)
+    owner = th.as_tensor(batch.owner.reshape(-1))
+    loop = loop.reshape(-1, loop.shape[-1])
     fresh, _ = captured["out"]
-    assert th.allclose(fresh, loop.sum(1) / 5, rtol=1e-4, atol=1e-6)
+    for m in range(3):
+        assert th.allclose(fresh[m], loop[owner == m].sum(0) / 5, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("setting", ["parallel", "multi_agent"])
+def test_episode_layout_gives_the_same_learner_gradients(setting: str) -> None:
+    """Per-episode groups (for σ²_m) and per-learner groups are two layouts of the same sums."""
+    from sb3_lapg.envs import cooperative_navigation_v0
+
+    def make(sigma2):
+        if setting == "parallel":
+            env, policy = make_vec_env("CartPole-v1", n_envs=3, seed=2), "MlpPolicy"
+        else:
+            env, policy = cooperative_navigation_v0.agent_vec_env(n_copies=3, N=2, max_cycles=7), "MultiAgentPolicy"
+        model = LAPG(policy, env, n_steps=70, sigma2=sigma2, seed=2)
+        return model, capture_batch(model)
+
+    (plain, plain_out), (episodic, episodic_out) = make(0.0), make("batch")
+    plain.learn(plain.n_steps * plain.n_envs)
+    episodic.learn(episodic.n_steps * episodic.n_envs)
+    assert episodic_out["batch"].per_episode and not plain_out["batch"].per_episode
+    assert th.allclose(plain_out["out"][0], episodic_out["out"][0], rtol=1e-4, atol=1e-4)
+    assert (episodic_out["out"][1] > 0).all()

@@ -120,9 +120,12 @@ def test_sigma2_batch_estimates_the_variance_of_the_mean() -> None:
         return _log_prob(model.policy, theta, obs, actions)
 
     grads = loop_gradients(log_prob, captured["params"], batch.observations, batch.actions, batch.weights)
+    grads = grads.reshape(-1, grads.shape[-1])
+    owner = th.as_tensor(batch.owner.reshape(-1))
     for m in range(2):
         n = int(batch.n_episodes[m])
-        episodes = grads[m, :n]
+        episodes = grads[owner == m]
+        assert len(episodes) == n
         mean = episodes.mean(0)
         assert th.allclose(fresh[m], mean, atol=1e-5)
         var_of_mean = ((episodes - mean) ** 2).sum() / (n * (n - 1))

@@ -10,7 +10,13 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_lapg.common.estimators import Estimator, episode_ids, score_weights, subtract_baseline
 from sb3_lapg.common.policies import MultiAgentPolicy
-from sb3_lapg.common.settings import _CRITIC_PREFIXES, LearnerBatch, LearnerLayout, _actions_for_log_prob
+from sb3_lapg.common.settings import (
+    _CRITIC_PREFIXES,
+    EpisodeSlots,
+    LearnerBatch,
+    LearnerLayout,
+    _actions_for_log_prob,
+)
 
 
 def is_agent_grouped(env: VecEnv) -> bool:
@@ -78,21 +84,17 @@ class MultiAgentSetting:
         n_episodes = np.full(self.n_agents, copy_episodes.sum())
         kept = np.where((ids >= 0)[:, :, None], rewards, 0.0)
         mean_return = float((kept.sum(axis=(0, 1)) / n_episodes).mean())
-        agents = np.arange(self.n_agents)
-        if per_episode:
-            episodes = np.arange(int(ids.max()) + 1)
-            is_episode = ids.T[:, None, :] == episodes[None, :, None]  # (B, E, n)
-            weights = step_weights.transpose(1, 2, 0)[:, :, None, :] * is_episode[:, None, :, :]  # (B, M, E, n)
-            weights = weights.reshape(self.n_copies, self.n_agents * len(episodes), -1)
-            valid = episodes[None, :] < copy_episodes[:, None]  # (B, E)
-            owner = np.where(valid[:, None, :], agents[None, :, None], -1).reshape(self.n_copies, -1)
+        obs = self._by_copy(buffer.observations)  # (n, B, N, ...)
+        actions = self._by_copy(_actions_for_log_prob(buffer.actions, buffer.action_space, "cpu").numpy())
+        if per_episode:  # one group per episode of a copy, weighted by every agent's losses
+            slots = EpisodeSlots(ids, copy_episodes)
+            weights = slots.gather(step_weights).transpose(0, 2, 1) * slots.mask[:, None, :]  # (episodes, M, L)
+            obs, actions = slots.gather(obs), slots.gather(actions)
         else:
             weights = step_weights.transpose(1, 2, 0)  # (B, M, n)
-            owner = np.broadcast_to(agents, (self.n_copies, self.n_agents)).copy()
+            obs, actions = obs.swapaxes(0, 1), actions.swapaxes(0, 1)
+        owner = np.broadcast_to(np.arange(self.n_agents), weights.shape[:2]).copy()
         device = buffer.device
-        obs = self._by_copy(buffer.observations).swapaxes(0, 1)  # (B, n, N, ...)
-        actions = _actions_for_log_prob(buffer.actions, buffer.action_space, "cpu").numpy()
-        actions = self._by_copy(actions).swapaxes(0, 1)
         return LearnerBatch(
             observations=th.as_tensor(obs, device=device),
             actions=th.as_tensor(actions, device=device),

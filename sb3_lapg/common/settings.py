@@ -62,13 +62,6 @@ def _actions_for_log_prob(actions: np.ndarray, action_space: spaces.Space, devic
     return tensor.float()
 
 
-def _group_first(array: np.ndarray | dict[str, np.ndarray], device: th.device) -> th.Tensor | dict[str, th.Tensor]:
-    """``(n_steps, n_envs, ...)`` → ``(n_envs, n_steps, ...)`` tensor (each dict entry for Dict observations)."""
-    if isinstance(array, dict):
-        return {key: th.as_tensor(np.swapaxes(value, 0, 1), device=device) for key, value in array.items()}
-    return th.as_tensor(np.swapaxes(array, 0, 1), device=device)
-
-
 class ParallelSetting:
     """Parallel RL: learner m = sub-env m, the common policy's log-probability of its own actions."""
 
@@ -100,24 +93,61 @@ class ParallelSetting:
         if baseline:
             step_weights = subtract_baseline(step_weights, ids)
         returns = _mean_episode_returns(buffer.rewards, ids, n_episodes)
-        learners = np.arange(self.n_learners)
-        if per_episode:
-            episodes = np.arange(int(ids.max()) + 1)
-            weights = step_weights.T[:, None, :] * (ids.T[:, None, :] == episodes[None, :, None])
-            owner = np.where(episodes[None, :] < n_episodes[:, None], learners[:, None], -1)
+        device = buffer.device
+        actions = _actions_for_log_prob(buffer.actions, buffer.action_space, "cpu").numpy()
+        if per_episode:  # one group per episode, padded to the longest: one backward pass per episode's own steps
+            slots = EpisodeSlots(ids, n_episodes)
+            weights = slots.gather(step_weights)[:, None, :] * slots.mask[:, None, :]
+            owner = slots.column[:, None]
+            observations = _map_obs(buffer.observations, slots.gather)
+            actions = slots.gather(actions)
         else:
             weights = step_weights.T[:, None, :]
-            owner = learners[:, None]
-        device = buffer.device
+            owner = np.arange(self.n_learners)[:, None]
+            observations = _map_obs(buffer.observations, lambda a: np.swapaxes(a, 0, 1))
+            actions = np.swapaxes(actions, 0, 1)
         return LearnerBatch(
-            observations=_group_first(buffer.observations, device),
-            actions=_group_first(_actions_for_log_prob(buffer.actions, buffer.action_space, "cpu").numpy(), device),
+            observations=_map_obs(observations, lambda a: th.as_tensor(a, device=device)),
+            actions=th.as_tensor(actions, device=device),
             weights=th.as_tensor(weights, dtype=th.float32, device=device),
             owner=owner,
             n_episodes=n_episodes,
             per_episode=per_episode,
             mean_return=float(returns.mean()),
         )
+
+
+class EpisodeSlots:
+    """The kept episodes of every column of a rollout, as rows of time indices padded to the longest episode.
+
+    :param ids: episode ids ``(n_steps, n_cols)`` from :func:`~sb3_lapg.common.estimators.episode_ids`.
+    :param n_episodes: kept episodes per column ``(n_cols,)``.
+    """
+
+    def __init__(self, ids: np.ndarray, n_episodes: np.ndarray) -> None:
+        n_steps, n_cols = ids.shape
+        n_slots = int(ids.max()) + 1
+        valid = ids >= 0
+        slot = (np.arange(n_cols)[None, :] * n_slots + ids)[valid]
+        lengths = np.bincount(slot, minlength=n_cols * n_slots)
+        first = np.full(n_cols * n_slots, n_steps)
+        np.minimum.at(first, slot, np.broadcast_to(np.arange(n_steps)[:, None], ids.shape)[valid])
+        kept = (np.arange(n_slots)[None, :] < np.asarray(n_episodes)[:, None]).reshape(-1)
+        #: column (learner or copy) of each kept episode, ``(n_kept,)``
+        self.column = np.repeat(np.arange(n_cols), n_slots)[kept]
+        offsets = np.arange(max(1, int(lengths[kept].max())))
+        #: ``(n_kept, L)``: which entries are steps of the episode, not padding
+        self.mask = offsets[None, :] < lengths[kept][:, None]
+        self.time = np.where(self.mask, first[kept][:, None] + offsets[None, :], 0)
+
+    def gather(self, array: np.ndarray) -> np.ndarray:
+        """``(n_steps, n_cols, ...)`` → ``(n_kept, L, ...)`` (padding repeats the column's first step)."""
+        return array[self.time, self.column[:, None]]
+
+
+def _map_obs(obs: Any, fn: Any) -> Any:
+    """Apply ``fn`` to an observation array, or to each entry of a Dict observation."""
+    return {key: fn(value) for key, value in obs.items()} if isinstance(obs, dict) else fn(obs)
 
 
 def _mean_episode_returns(rewards: np.ndarray, ids: np.ndarray, n_episodes: np.ndarray) -> np.ndarray:
