@@ -87,9 +87,13 @@ def config_from_args(args: argparse.Namespace, n_learners: int | None) -> RunCon
         checkpoint_every=args.checkpoint_every, resume=args.resume, device=args.device,
         torch_threads=args.torch_threads, verbose=args.verbose,
     )
+    return config
+
+
+def _check_resume(config: RunConfig) -> None:
+    """On the controller only: the run directory lives on rank 0's host."""
     if config.resume and not os.path.exists(os.path.join(config.logdir, CHECKPOINT)) and not _restarted():
         raise ConfigError(f"--resume: there is no {os.path.join(config.logdir, CHECKPOINT)!r} to resume from")
-    return config
 
 
 def _restarted() -> bool:
@@ -119,7 +123,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.simulate:
             if launched:
                 raise ConfigError("--simulate runs everything in one process: do not launch it with torchrun")
-            return _simulate(config_from_args(args, None))
+            config = config_from_args(args, None)
+            _check_resume(config)
+            return _simulate(config)
         if not launched:
             raise ConfigError("not launched by torchrun (RANK/WORLD_SIZE unset): use torchrun --nproc-per-node "
                               "M+1 -m sb3_lapg.distributed ..., or add --simulate")
@@ -132,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
             config.resume = True
         th.set_num_threads(config.torch_threads)
         # built before the rendezvous, so a user mistake surfaces on every rank at once
+        if rank == 0:
+            _check_resume(config)
         role = open_controller(config) if rank == 0 else LearnerStep(config, rank - 1)
     except (ConfigError, gym.error.Error, ValueError) as error:
         # ValueError: the algorithm's own argument validation, whose messages name the argument

@@ -111,7 +111,6 @@ class ControllerLoop:
         self.channels = [_Channel(rank=m + 1, synced=fresh) for m in range(config.n_learners)]
         for m in range(config.n_learners):
             self._post(m, "report")
-        self.payload_nbytes = vector_nbytes(controller.n_params, controller.theta_dtype)
 
     # ---- receiving
     def _post(self, m: int, kind: str) -> None:
