@@ -95,11 +95,11 @@ def test_episode_layout_gives_the_same_learner_gradients(setting: str) -> None:
         else:
             env, policy = cooperative_navigation_v0.agent_vec_env(n_copies=3, N=2, max_cycles=7), "MultiAgentPolicy"
         model = LAPG(policy, env, n_steps=70, sigma2=sigma2, seed=2)
-        return model, capture_batch(model)
+        captured = capture_batch(model)
+        model.learn(model.n_steps * model.n_envs)  # same seed, same global RNG sequence: the same rollout
+        return captured
 
-    (plain, plain_out), (episodic, episodic_out) = make(0.0), make("batch")
-    plain.learn(plain.n_steps * plain.n_envs)
-    episodic.learn(episodic.n_steps * episodic.n_envs)
+    plain_out, episodic_out = make(0.0), make("batch")
     assert episodic_out["batch"].per_episode and not plain_out["batch"].per_episode
     assert th.allclose(plain_out["out"][0], episodic_out["out"][0], rtol=1e-4, atol=1e-4)
     assert (episodic_out["out"][1] > 0).all()
