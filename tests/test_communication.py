@@ -145,3 +145,11 @@ def _log_prob(policy, theta, obs, actions):
             return self.policy.get_distribution(o).log_prob(a)
 
     return functional_call(Wrapped(), {f"policy.{k}": v for k, v in theta.items()}, (obs, actions))
+
+
+def test_linear_schedule_to_zero_runs_to_the_end() -> None:
+    """α reaches 0 at the last iteration of a linear schedule; eq. (15) divides by α²."""
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=8), n_steps=20, seed=8,
+                 learning_rate=lambda progress: 0.01 * progress)
+    model.learn(20 * 2 * 4)
+    assert model.communication.n_iterations == 4

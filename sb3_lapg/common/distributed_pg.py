@@ -203,11 +203,7 @@ class DistributedPolicyGradient(OnPolicyAlgorithm):
         alpha = float(self.lr_schedule(self._current_progress_remaining))
 
         # Learners: each computes ∇̂_m from its own rollout (and σ²_m, when the rule estimates it).
-        batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma,
-                                            self.estimator, per_episode=self._per_episode_gradients,
-                                            baseline=self.baseline)
-        fresh, estimated_sigma2 = self._learner_gradients(batch)
-        sigma2 = self._variance(estimated_sigma2)
+        batch, fresh, sigma2 = self.learner_step()
 
         # Communication rule on the innovation δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m^{k−1}); all upload at k = 1.
         innovation_sq = ((fresh - self._lagged_gradients) ** 2).sum(dim=1).cpu().numpy()
@@ -240,6 +236,15 @@ class DistributedPolicyGradient(OnPolicyAlgorithm):
         self.logger.record("train/sigma2_mean", float(np.mean(sigma2)))
         self.logger.record("train/learner_return_mean", batch.mean_return)
         self.logger.record("comm/silent_iterations", silent)
+
+    def learner_step(self) -> tuple[LearnerBatch, th.Tensor, np.ndarray]:
+        """The learners' side of an iteration, from the rollout in ``self.rollout_buffer``: the batch, every
+        learner's ∇̂_m ``(M, P)`` and σ²_m ``(M,)`` as the rule uses it (also used by ``sb3_lapg.distributed``)."""
+        batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma,
+                                            self.estimator, per_episode=self._per_episode_gradients,
+                                            baseline=self.baseline)
+        fresh, estimated_sigma2 = self._learner_gradients(batch)
+        return batch, fresh, self._variance(estimated_sigma2)
 
     def _learner_gradients(self, batch: LearnerBatch) -> tuple[th.Tensor, np.ndarray]:
         """∇̂_m for every learner ``(M, P)`` and the variance σ²_m of each mini-batch mean ``(M,)``."""

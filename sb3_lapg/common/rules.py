@@ -53,7 +53,11 @@ class LAPGCondition(CommunicationRule):
         self.step_history = np.zeros(D, dtype=np.float64)
 
     def threshold(self, learning_rate: float, sigma2: np.ndarray) -> np.ndarray:
-        movement = self.xi / (learning_rate**2 * self.n_learners**2) * float(self.step_history.sum())
+        moved = float(self.step_history.sum())
+        if learning_rate > 0:
+            movement = self.xi / (learning_rate**2 * self.n_learners**2) * moved
+        else:  # α = 0 (the end of a linear schedule): θ cannot move, so an upload would change nothing
+            movement = np.inf if moved > 0 else 0.0
         return movement + self.sigma2_coef * np.asarray(sigma2, dtype=np.float64)
 
     def observe_step(self, step_sq_norm: float) -> None:

@@ -13,7 +13,6 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 
-from sb3_lapg.common.distributed_pg import DistributedPolicyGradient
 from sb3_lapg.distributed.config import RunConfig
 from sb3_lapg.distributed.factory import (
     build_model,
@@ -55,15 +54,6 @@ def _torch_rng(seed: int) -> Iterator[None]:
     with th.random.fork_rng(devices=[]):
         th.manual_seed(seed)
         yield
-
-
-def _batch_options(model: DistributedPolicyGradient) -> dict[str, bool]:
-    """The options ``DistributedPolicyGradient.train()`` passes to ``learner_batch`` (the replay test in
-    tests/test_distributed.py fails if the two ever disagree)."""
-    options = {"per_episode": model._per_episode_gradients}
-    if hasattr(model, "baseline"):  # the leave-one-out baseline option of newer versions of the core
-        options["baseline"] = bool(model.baseline)
-    return options
 
 
 class LearnerStep:
@@ -121,11 +111,9 @@ class LearnerStep:
             self.rollouts.append(Rollout(buffer.observations.copy(), buffer.actions.copy(), buffer.rewards.copy(),
                                          buffer.episode_starts.copy(), np.asarray(model._last_episode_starts).copy()))
         model.policy.set_training_mode(True)
-        batch = model._setting.learner_batch(buffer, model._last_episode_starts, model.gamma, model.estimator,
-                                             **_batch_options(model))
-        fresh, estimated_sigma2 = model._learner_gradients(batch)  # (1, P): this learner's ∇̂_m
+        batch, fresh, own_sigma2 = model.learner_step()  # (1, P): this learner's ∇̂_m, the same code as train()
         sigma2 = np.zeros(self.config.n_learners)
-        sigma2[self.learner] = model._variance(estimated_sigma2)[0]
+        sigma2[self.learner] = own_sigma2[0]
         # the same expression as DistributedPolicyGradient.train(), on this learner's row
         innovation_sq = float(((fresh - self.lagged[None]) ** 2).sum(dim=1)[0])
         threshold = float(self.rule.threshold(header.learning_rate, sigma2)[self.learner])

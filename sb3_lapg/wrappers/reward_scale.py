@@ -19,7 +19,9 @@ def validate_reward_scales(reward_scales: Sequence[float], n_learners: int) -> n
         )
     for learner, scale in enumerate(scales):
         if not np.isfinite(scale) or scale <= 0:
-            raise ValueError(f"reward_scales[{learner}]={float(scale)!r} for learner {learner} is invalid: it must be > 0")
+            raise ValueError(
+                f"reward_scales[{learner}]={float(scale)!r} for learner {learner} is invalid: it must be > 0"
+            )
     return scales
 
 
