@@ -8,7 +8,10 @@
   ``env_id:``), a one-entry copy keyed by that id is written to ``<log folder>/<algo>/zoo_configs/<entry>.yml``
   (``env_id`` removed) and RL Zoo is called with ``--env <id> -conf <copy>``; entries keyed by a Gymnasium id are
   passed through unchanged;
-* RL Zoo ``eval``-s ``policy_kwargs`` strings (and ``-params`` values) itself; :mod:`sb3_lapg.config` never does.
+* RL Zoo hands its evaluation env only the command line's ``--env-kwargs``; the entry's ``env_kwargs`` are added
+  as ``--eval-env-kwargs`` unless that flag is given;
+* RL Zoo ``eval``-s ``policy_kwargs`` strings (and ``-params``/``--env-kwargs`` values) itself; :mod:`sb3_lapg.config`
+  never does.
 
 The saved model (``<log folder>/<algo>/<env id>_<run>/<env id>.zip``) loads with ``LAPG.load`` / ``DistPG.load``.
 """
@@ -60,9 +63,14 @@ def translate_argv(argv: Sequence[str]) -> list[str]:
         return argv
     config = read_config_file(conf[1])
     entry = env[1]
-    if entry not in config.data or "env_id" not in config.data[entry]:
+    if entry not in config.data:
         return argv
     data = dict(config.data[entry])
+    if data.get("env_kwargs") and _flag_value(argv, "--eval-env-kwargs") is None and "--eval-env-kwargs" not in argv:
+        # RL Zoo gives its evaluation env only the command line's env kwargs, not the entry's
+        argv += ["--eval-env-kwargs", *(f"{k}:{v!r}" for k, v in data["env_kwargs"].items())]
+    if "env_id" not in data:
+        return argv
     env_id = data.pop("env_id")
     algo = _flag_value(argv, "--algo")
     folder = _flag_value(argv, "-f", "--log-folder")
