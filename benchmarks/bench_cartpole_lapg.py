@@ -16,6 +16,7 @@ import os
 import time
 
 import numpy as np
+import torch as th
 
 from sb3_lapg import LAPG, DistPG
 from sb3_lapg.callbacks import CommunicationCallback
@@ -63,7 +64,9 @@ def main() -> None:
                         help=f"methods to run (default: {' '.join(DEFAULT_METHODS)})")
     parser.add_argument("--out", default="runs/bench_cartpole_lapg")
     parser.add_argument("--quick", action="store_true", help="2 seeds, 8 iterations")
+    parser.add_argument("--torch-threads", type=int, default=1, help="small MLPs run fastest on one thread")
     args = parser.parse_args()
+    th.set_num_threads(args.torch_threads)
     if args.quick:
         args.seeds, args.iterations = 2, 8
     os.makedirs(args.out, exist_ok=True)
