@@ -146,7 +146,8 @@ def summarize(runs: list[RunData], last: int = 10, target_fraction: float = 0.9,
     """Per (entry, algo, estimator): final return (mean over the last ``last`` iterations of each seed, then mean ±
     std over seeds), total uploads, upload fraction, the upload ratio against DistPG with the same estimator, and
     the iterations/uploads until the seed-mean return (trailing ``window`` average) first reaches
-    ``initial + target_fraction · (final − initial)`` of DistPG (initial = DistPG's first ``last`` iterations)."""
+    ``initial + target_fraction · (final − initial)`` of DistPG (initial = DistPG's first ``last`` iterations;
+    only where DistPG clearly improved: by more than twice its final std over seeds and 5 % of ``|initial|``)."""
     groups = group_runs(runs)
     rows = []
     for (entry, algo, estimator), members in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][2], kv[0][1])):
@@ -164,7 +165,8 @@ def summarize(runs: list[RunData], last: int = 10, target_fraction: float = 0.9,
         if base is None:
             continue
         row.ratio = row.uploads_mean / base.uploads_mean if base.uploads_mean else math.nan
-        if base.final_mean > base.initial_mean:
+        improvement = base.final_mean - base.initial_mean
+        if improvement > max(2 * base.final_std, 0.05 * abs(base.initial_mean)):  # PG clearly learned
             target = base.initial_mean + target_fraction * (base.final_mean - base.initial_mean)
             members = groups[(row.entry, row.algo, row.estimator)]
             curve = smooth(stack(members, "returns").mean(axis=0), window)

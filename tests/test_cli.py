@@ -139,3 +139,25 @@ def test_console_script_and_module_entry_point(tmp_path) -> None:
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and "cannot be read" in done.stderr
     with open(os.path.join(os.path.dirname(__file__), "..", "pyproject.toml")) as file:
         assert 'sb3-lapg = "sb3_lapg.cli:main"' in file.read()
+
+
+def test_summary_numbers_on_synthetic_runs() -> None:
+    import numpy as np
+
+    from sb3_lapg.report import RunData, summarize
+
+    def run(algo: str, seed: int, returns: np.ndarray, uploads_per_iteration: int) -> RunData:
+        uploads = np.full(len(returns), uploads_per_iteration)
+        uploads[0] = 2  # every learner uploads at k = 1
+        return RunData("x", algo, "gpomdp", seed, returns, uploads, np.cumsum(uploads), np.arange(len(returns)))
+
+    ramp = np.concatenate([np.linspace(-10, 0, 50), np.zeros(50)])
+    runs = [run("distpg", s, ramp + s, 2) for s in (0, 1)] + [run("lapg", s, ramp + s, 1) for s in (0, 1)]
+    pg, lapg = sorted(summarize(runs, last=10, window=1), key=lambda r: r.algo)
+    assert pg.final_mean == pytest.approx(0.5) and pg.final_std == pytest.approx(0.5)
+    assert pg.uploads_mean == 200 and lapg.uploads_mean == 101 and lapg.ratio == pytest.approx(101 / 200)
+    assert lapg.upload_fraction == pytest.approx(101 / 200)
+    assert pg.iters_to_target == lapg.iters_to_target == 46  # first k at 90 % of the gain over the first 10
+    assert lapg.uploads_to_target == pytest.approx(2 + 45)
+    flat = [run(a, s, np.zeros(100) + 0.01 * s, 2) for a in ("distpg", "lapg") for s in (0, 1)]
+    assert all(np.isnan(r.iters_to_target) for r in summarize(flat))  # PG did not learn: no target
