@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import glob
 import os
 import sys
 import tempfile
@@ -76,6 +77,26 @@ def write_random_returns(out: str, entries: list[str]) -> dict[str, float]:
     return known
 
 
+def per_learner_uploads(runs: str) -> str:
+    """Markdown table: LAPG's uploads per learner (mean over seeds, as a fraction of the iterations)."""
+    from sb3_lapg import LAPG
+
+    lines = ["| set-up | estimator | seeds | upload fraction per learner m = 1..M (c_m decreasing) |",
+             "|---|---|---:|---|"]
+    for entry in sorted(os.listdir(runs)):
+        for estimator in ESTIMATORS:
+            paths = sorted(glob.glob(os.path.join(runs, entry, f"lapg-{estimator}", "seed*", "model.zip")))
+            if not paths:
+                continue
+            fractions = []
+            for path in paths:
+                ledger = LAPG.load(path, device="cpu").communication
+                fractions.append(ledger.uploads_per_learner / max(1, ledger.n_iterations))
+            mean = np.mean(fractions, axis=0)
+            lines.append(f"| {entry} | {estimator} | {len(paths)} | " + ", ".join(f"{f:.2f}" for f in mean) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def make_specs(setups: list[str], seeds: list[int], runs: str, n_timesteps: int | None,
                estimators: list[str]) -> list[RunSpec]:
     """Seeds outermost, so that a run cut short still has every (set-up, estimator, algorithm) for the first seeds."""
@@ -123,6 +144,10 @@ def main(argv: list[str] | None = None) -> int:
     with open(os.path.join(out, "table.md"), "w") as file:
         file.write(table)
     print(table)
+    learners = per_learner_uploads(runs)
+    with open(os.path.join(out, "per_learner_uploads.md"), "w") as file:
+        file.write(learners)
+    print(learners)
     for entry in sorted({r.entry for r in found}):
         paths = [os.path.join(out, "figures", f"{entry_folder(entry)}.{fmt}") for fmt in ("png", "svg")]
         plot_entry([r for r in found if r.entry == entry], paths, title=TITLES.get(entry, entry),
