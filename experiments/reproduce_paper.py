@@ -7,10 +7,10 @@ checkpoint)::
     python experiments/reproduce_paper.py --jobs 1 --seeds 0 1 --setups coopnav-multiagent-M2
     python experiments/reproduce_paper.py --smoke           # 2 iterations per run, to a temporary folder
 
-It writes ``<out>/runs/<set-up>/<algo>-<estimator>/seed<k>/communication.csv`` (+ ``config.yml``; models and
-checkpoints are ``*.zip``, not committed), ``<out>/random_returns.csv`` (the uniform-random policy's return per
-set-up, in the same metric), ``<out>/table.md`` and ``<out>/figures/<set-up>.{png,svg}``. Default ``<out>`` is
-``docs/results``.
+It trains into ``<out>/runs/<set-up>/<algo>-<estimator>/seed<k>/`` (git-ignored: models, checkpoints), copies each
+run's ``communication.csv`` and ``config.yml`` to ``<out>/csv/`` (committed), and writes ``<out>/random_returns.csv``
+(the uniform-random policy's return per set-up, in the same metric), ``<out>/table.md``,
+``<out>/per_learner_uploads.md`` and ``<out>/figures/<set-up>.{png,svg}``. Default ``<out>`` is ``docs/results``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import argparse
 import csv
 import glob
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -97,6 +98,19 @@ def per_learner_uploads(runs: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def export_csvs(runs: str, dest: str) -> str:
+    """Copy every run's ``communication.csv`` and ``config.yml`` to ``dest`` (same layout, no models): the small,
+    committed record of the runs (``runs/`` itself is git-ignored)."""
+    for path in glob.glob(os.path.join(runs, "*", "*", "seed*", "communication.csv")):
+        relative = os.path.relpath(os.path.dirname(path), runs)
+        os.makedirs(os.path.join(dest, relative), exist_ok=True)
+        for name in ("communication.csv", "config.yml"):
+            source = os.path.join(os.path.dirname(path), name)
+            if os.path.exists(source):
+                shutil.copyfile(source, os.path.join(dest, relative, name))
+    return dest
+
+
 def make_specs(setups: list[str], seeds: list[int], runs: str, n_timesteps: int | None,
                estimators: list[str]) -> list[RunSpec]:
     """Seeds outermost, so that a run cut short still has every (set-up, estimator, algorithm) for the first seeds."""
@@ -139,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.paper_settings:
             specs += make_specs(list(PAPER_SETUPS), args.seeds[:2], runs, None, ["gpomdp"])
         run_all(specs, args.jobs)
-    found = find_runs(runs)
+    csv_dir = export_csvs(runs, os.path.join(out, "csv"))
+    found = find_runs(csv_dir)
     table = markdown_table(summarize(found))
     with open(os.path.join(out, "table.md"), "w") as file:
         file.write(table)
