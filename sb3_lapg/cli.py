@@ -409,6 +409,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:  # the algorithm's or the env's own argument checks
         print(f"{PROG}: error: {_one_line(error)}", file=sys.stderr)
         return EXIT_USAGE
+    except ImportError as error:  # an optional dependency (--progress needs tqdm and rich)
+        print(f"{PROG}: error: {_one_line(error)}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; continue with --resume", file=sys.stderr)
         return 130
