@@ -94,6 +94,17 @@ def main() -> None:
         uploads = np.array([r["uploads"] for r in runs])
         print(f"| {name} | {ret.mean():.1f} ± {ret.std():.1f} | {uploads.mean():.1f} | "
               f"{uploads.mean() / pg_uploads:.2f} |")
+    # learning curves per iteration: the learners' scaled returns over mean(c_m), i.e. a c-weighted episode length
+    marks = sorted({1, *range(5, args.iterations + 1, 5)})
+    print("\nReturn per iteration (mean over seeds of Σ_m c_m·return_m / Σ_m c_m; max T):")
+    print("| method | " + " | ".join(f"k={k}" for k in marks) + " | first k with ≥ 0.9 T |")
+    print("|---|" + "---|" * (len(marks) + 1))
+    for name, runs in results.items():
+        curves = np.array([r["scaled_curve"] for r in runs]) / np.mean(SCALES)
+        mean_curve = curves.mean(axis=0)
+        reached = np.flatnonzero(mean_curve >= 0.9 * args.horizon)
+        first = str(reached[0] + 1) if len(reached) else "never"
+        print(f"| {name} | " + " | ".join(f"{mean_curve[k - 1]:.1f}" for k in marks) + f" | {first} |")
 
 
 if __name__ == "__main__":
