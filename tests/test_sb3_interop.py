@@ -1,5 +1,6 @@
 """The algorithms behave as SB3 algorithms: predict, evaluate_policy, progress bar, TensorBoard, action spaces."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.env_checker import check_env
@@ -45,3 +46,31 @@ def test_progress_bar_and_tensorboard(tmp_path) -> None:
     model = LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=32, tensorboard_log=str(tmp_path), seed=0)
     model.learn(128, progress_bar=True)
     assert list(tmp_path.glob("LAPG_1/events.out.tfevents.*"))
+
+
+class DictObsEnv(gym.Env):
+    """Dict observations, for MultiInputPolicy."""
+
+    observation_space = gym.spaces.Dict(
+        {"position": gym.spaces.Box(-1, 1, (2,)), "velocity": gym.spaces.Box(-1, 1, (2,))}
+    )
+    action_space = gym.spaces.Discrete(3)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        self.t += 1
+        return self.observation_space.sample(), float(action == 1), False, self.t >= 8, {}
+
+
+@pytest.mark.parametrize("sigma2", [0.0, "batch"])
+def test_multi_input_policy_on_dict_observations(sigma2) -> None:
+    check_env(DictObsEnv())
+    model = LAPG("MultiInputPolicy", make_vec_env(DictObsEnv, n_envs=2, seed=0), n_steps=16, sigma2=sigma2, seed=0)
+    model.learn(16 * 2 * 3)
+    assert model.communication.n_iterations == 3
+    action, _ = model.predict(DictObsEnv.observation_space.sample())
+    assert DictObsEnv.action_space.contains(int(action))
