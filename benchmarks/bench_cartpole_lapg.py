@@ -48,6 +48,7 @@ def run(cls, kwargs, seed: int, args, csv_path: str) -> dict:
         "scaled_curve": ledger.mean_returns,
         "uploads": ledger.total_uploads,
         "uploads_per_learner": ledger.uploads_per_learner.tolist(),
+        "uploads_per_iteration": ledger.uploads_per_iteration.tolist(),
     }
 
 
@@ -97,14 +98,21 @@ def main() -> None:
     # learning curves per iteration: the learners' scaled returns over mean(c_m), i.e. a c-weighted episode length
     marks = sorted({1, *range(5, args.iterations + 1, 5)})
     print("\nReturn per iteration (mean over seeds of Σ_m c_m·return_m / Σ_m c_m; max T):")
-    print("| method | " + " | ".join(f"k={k}" for k in marks) + " | first k with ≥ 0.9 T |")
-    print("|---|" + "---|" * (len(marks) + 1))
+    print("| method | " + " | ".join(f"k={k}" for k in marks) + " | first k with ≥ 0.9 T | uploads until then "
+          "(per seed, mean) |")
+    print("|---|" + "---|" * (len(marks) + 2))
     for name, runs in results.items():
         curves = np.array([r["scaled_curve"] for r in runs]) / np.mean(SCALES)
         mean_curve = curves.mean(axis=0)
         reached = np.flatnonzero(mean_curve >= 0.9 * args.horizon)
         first = str(reached[0] + 1) if len(reached) else "never"
-        print(f"| {name} | " + " | ".join(f"{mean_curve[k - 1]:.1f}" for k in marks) + f" | {first} |")
+        per_seed = []  # each seed's uploads up to its own first iteration at ≥ 0.9 T (seeds that never get there: -)
+        for run_, curve in zip(runs, curves, strict=True):
+            hit = np.flatnonzero(curve >= 0.9 * args.horizon)
+            per_seed.append(int(np.sum(run_["uploads_per_iteration"][: hit[0] + 1])) if len(hit) else None)
+        reached_seeds = [u for u in per_seed if u is not None]
+        cost = f"{np.mean(reached_seeds):.1f} ({len(reached_seeds)}/{len(runs)} seeds)" if reached_seeds else "-"
+        print(f"| {name} | " + " | ".join(f"{mean_curve[k - 1]:.1f}" for k in marks) + f" | {first} | {cost} |")
 
 
 if __name__ == "__main__":
