@@ -23,7 +23,7 @@ extensions = [
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 master_doc = "index"
-exclude_patterns = ["_build", "results/runs/**", "results/csv/**", "results/*.md", "README.md"]
+exclude_patterns = ["_build", "results/runs/**", "results/csv/**", "results/*.md", "results/**/*.md", "README.md"]
 myst_enable_extensions = ["dollarmath", "colon_fence", "deflist"]
 myst_heading_anchors = 3
 

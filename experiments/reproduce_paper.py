@@ -6,6 +6,8 @@ checkpoint)::
     python experiments/reproduce_paper.py                   # everything, 2 runs at a time
     python experiments/reproduce_paper.py --jobs 1 --seeds 0 1 --setups coopnav-multiagent-M2
     python experiments/reproduce_paper.py --smoke           # 2 iterations per run, to a temporary folder
+    python experiments/reproduce_paper.py --out docs/results/reinforce-lr0.001 --estimators reinforce \
+        --setups coopnav-parallel-M2 coopnav-parallel-M5 --learning-rate 0.001   # the REINFORCE side experiment
 
 It trains into ``<out>/runs/<set-up>/<algo>-<estimator>/seed<k>/`` (git-ignored: models, checkpoints), copies each
 run's ``communication.csv`` and ``config.yml`` to ``<out>/csv/`` (committed), and writes ``<out>/random_returns.csv``
@@ -41,6 +43,8 @@ TITLES = {
     "coopnav-parallel-M5": "Parallel RL, M = 5 (cf. Fig. 4)",
     "coopnav-multiagent-M2": "Multi-agent RL, M = 2 (cf. Fig. 5)",
     "coopnav-multiagent-M5": "Multi-agent RL, M = 5 (cf. Fig. 6)",
+    "coopnav-parallel-M2-paper": "Parallel RL, M = 2, the paper's stepsize 0.01 without baseline",
+    "coopnav-multiagent-M2-paper": "Multi-agent RL, M = 2, the paper's stepsize 0.01 without baseline",
 }
 
 
@@ -112,11 +116,12 @@ def export_csvs(runs: str, dest: str) -> str:
 
 
 def make_specs(setups: list[str], seeds: list[int], runs: str, n_timesteps: int | None,
-               estimators: list[str]) -> list[RunSpec]:
+               estimators: list[str], overrides: dict | None = None) -> list[RunSpec]:
     """Seeds outermost, so that a run cut short still has every (set-up, estimator, algorithm) for the first seeds."""
     return [
         RunSpec(conf_file=CONF.format(algo=algo), entry=entry, algo=algo, seed=seed, log_folder=runs,
-                estimator=estimator, n_timesteps=n_timesteps, resume=True, checkpoint_freq=20)
+                estimator=estimator, n_timesteps=n_timesteps, resume=True, checkpoint_freq=20,
+                overrides=dict(overrides or {}))
         for seed in seeds for entry in setups for estimator in estimators for algo in ALGOS
     ]
 
@@ -129,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--estimators", nargs="+", default=list(ESTIMATORS), choices=ESTIMATORS)
     parser.add_argument("--paper-settings", action="store_true",
                         help="also run the paper's literal settings (*-paper entries, G(PO)MDP, seeds 0 and 1)")
+    parser.add_argument("--learning-rate", type=float, default=None,
+                        help="override every entry's stepsize (e.g. the REINFORCE side experiment, with --out)")
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
     parser.add_argument("--smoke", action="store_true", help="2 iterations per run into a temporary folder")
     parser.add_argument("--no-train", action="store_true", help="only redo the table and figures")
@@ -148,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
             n_timesteps = None
             if args.smoke:
                 n_timesteps = 2 * experiment.n_steps * experiment.make_env(0).num_envs
-            specs += make_specs([entry], args.seeds, runs, n_timesteps, args.estimators)
+            overrides = {} if args.learning_rate is None else {"learning_rate": args.learning_rate}
+            specs += make_specs([entry], args.seeds, runs, n_timesteps, args.estimators, overrides)
         specs.sort(key=lambda s: args.seeds.index(s.seed))
         if args.paper_settings:
             specs += make_specs(list(PAPER_SETUPS), args.seeds[:2], runs, None, ["gpomdp"])

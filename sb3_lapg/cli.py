@@ -314,6 +314,8 @@ def make_parser() -> argparse.ArgumentParser:
     plot.add_argument("--format", nargs="+", default=["png"], choices=["png", "svg", "pdf"])
     report = sub.choices["report"]
     report.add_argument("-o", "--output", default=None, help="write the table to this file (default: stdout)")
+    report.add_argument("--target", type=float, default=0.9,
+                        help="fraction of DistPG's improvement for the 'iterations to' columns (default 0.9)")
     return parser
 
 
@@ -365,7 +367,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     runs = find_runs(args.log_folder, args.env and [entry_folder(e) for e in args.env])
     if not runs:
         raise ConfigError(f"no runs (*/*/seed*/{CSV_NAME}) found under {args.log_folder!r}")
-    table = markdown_table(summarize(runs, last=args.last, window=args.window))
+    if not 0 < args.target <= 1:
+        raise ConfigError(f"--target {args.target} is invalid: it must lie in (0, 1]")
+    table = markdown_table(summarize(runs, last=args.last, window=args.window, target_fraction=args.target),
+                           target=args.target)
     if args.output:
         with open(args.output, "w") as file:
             file.write(table)

@@ -181,11 +181,12 @@ def _fmt(value: float, digits: int = 1) -> str:
     return "—" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
 
-def markdown_table(rows: list[Summary]) -> str:
-    """The report as a Markdown table."""
+def markdown_table(rows: list[Summary], target: float = 0.9) -> str:
+    """The report as a Markdown table (``target``: the fraction named in the last two column headers)."""
+    pct = f"{100 * target:g} %"
     header = ("| set-up | estimator | algorithm | seeds | iterations | initial return | final return (mean ± std) | "
-              "total uploads (mean ± std) | uploads / (K·M) | uploads LAPG / PG | iterations to 90 % | "
-              "uploads to 90 % |")
+              f"total uploads (mean ± std) | uploads / (K·M) | uploads LAPG / PG | iterations to {pct} | "
+              f"uploads to {pct} |")
     lines = [header, "|" + "---|" * 4 + "---:|" * 8]
     for r in rows:
         lines.append(

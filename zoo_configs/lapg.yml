@@ -24,7 +24,7 @@
 coopnav-parallel-M2:
   env_id: sb3_lapg/CooperativeNavigation-v0
   n_envs: 2                       # M = 2 learners
-  n_timesteps: 80000              # K = 200 iterations
+  n_timesteps: 120000             # K = 300 iterations
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU)"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20}
@@ -45,7 +45,7 @@ coopnav-parallel-M5:
   # every learner a 2-agent world so that the 5-learner comparison of Fig. 4 is measurable in our budget.
   env_id: sb3_lapg/CooperativeNavigation-v0
   n_envs: 5                       # M = 5 learners
-  n_timesteps: 150000             # K = 150 iterations
+  n_timesteps: 250000             # K = 250 iterations
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20}   # paper: N: 5
@@ -85,7 +85,7 @@ coopnav-parallel-M5-N5:
 coopnav-multiagent-M2:
   env_id: sb3_lapg/CooperativeNavigation-v0
   n_envs: 1
-  n_timesteps: 48000              # K = 120 iterations (M = 2 agent sub-envs)
+  n_timesteps: 64000              # K = 160 iterations (M = 2 agent sub-envs)
   policy: MultiAgentPolicy
   policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU)"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.2]}
@@ -103,7 +103,7 @@ coopnav-multiagent-M5:
   # (-9.5 -> -9.8); 8 copies (N = 80 episodes of the shared world per iteration, the same n_steps) learn.
   env_id: sb3_lapg/CooperativeNavigation-v0
   n_envs: 8                       # world copies (paper: 1)
-  n_timesteps: 640000             # K = 80 iterations (8 copies x 5 agent sub-envs x 200 steps)
+  n_timesteps: 1200000            # K = 150 iterations (8 copies x 5 agent sub-envs x 200 steps)
   policy: MultiAgentPolicy
   policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
   env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
