@@ -35,7 +35,10 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats and learners")
     parser.add_argument("--n-steps", type=int, default=200, help="steps per learner (N*T)")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per learner for the per-episode case")
+    parser.add_argument("--torch-threads", type=int, default=1,
+                        help="torch intra-op threads (default 1: small MLPs run fastest, and steadiest, on one)")
     args = parser.parse_args()
+    th.set_num_threads(args.torch_threads)
     th.manual_seed(0)
     obs_space, act_space = gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2)
     policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.01, net_arch=[64, 64])

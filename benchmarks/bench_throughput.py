@@ -1,9 +1,12 @@
-"""Benchmark (issue 2, item 9b): training env-steps/s of DistPG and LAPG vs SB3's A2C, same run.
+"""Benchmark: training env-steps/s of DistPG and LAPG vs SB3's A2C, measured in the same run.
 
-Same policy network (SB3's default 64-64 actor and critic), n_envs and n_steps, on CartPole-v1, each algorithm
-trained for the same number of steps in this process, alternating, best of ``--repeats``.
+Part 1 (issue 2, item 9b): the same policy network (SB3's default 64-64 actor and critic), n_envs and n_steps on
+CartPole-v1. Part 2 (issue 3, item 8): LAPG in the multi-agent setting ("MultiAgentPolicy", one network per agent)
+on Cooperative Navigation, our vectorised ``agent_vec_env`` and mpe2 through ``AgentVecEnv``, against A2C with one
+shared MlpPolicy on the same agent VecEnv. Each algorithm is trained for the same number of steps, alternating,
+best of ``--repeats``; a step is one sub-env step (an agent-step in part 2).
 
-    python benchmarks/bench_throughput.py [--quick]
+    python benchmarks/bench_throughput.py [--quick] [--skip-multi-agent]
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import torch as th
 from stable_baselines3 import A2C
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -31,7 +35,11 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, default=5)
     parser.add_argument("--n-steps", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--skip-multi-agent", action="store_true", help="CartPole part only")
+    parser.add_argument("--torch-threads", type=int, default=1,
+                        help="torch intra-op threads (default 1: small MLPs run fastest, and steadiest, on one)")
     args = parser.parse_args()
+    th.set_num_threads(args.torch_threads)
     total = 20_000 if args.quick else 100_000
     common = dict(n_steps=args.n_steps, seed=0, policy_kwargs=dict(net_arch=[64, 64]))
 
@@ -52,6 +60,44 @@ def main() -> None:
     print(f"{'algorithm':<20} {'env-steps/s':>12} {'ratio to A2C':>13}")
     for name, value in best.items():
         print(f"{name:<20} {value:>12.0f} {value / best['A2C']:>12.2f}x")
+    if not args.skip_multi_agent:
+        multi_agent(args, total)
+
+
+def multi_agent(args: argparse.Namespace, total: int) -> None:
+    import functools
+
+    from mpe2 import simple_spread_v3
+
+    from sb3_lapg.envs import cooperative_navigation_v0
+    from sb3_lapg.wrappers import AgentVecEnv
+
+    n_copies, horizon = 16, 20
+    common = dict(n_steps=200, seed=0, policy_kwargs=dict(net_arch=[64, 64]))
+    print(f"\nMulti-agent Cooperative Navigation, {n_copies} copies, max_cycles={horizon}, n_steps=200, "
+          f"net 64-64 per agent, {total} agent-steps per measurement")
+    print(f"{'N':>2} {'algorithm':<36} {'agent-steps/s':>14} {'ratio to A2C':>13}")
+    for n_agents in (2, 5):
+        ours = functools.partial(cooperative_navigation_v0.agent_vec_env, n_copies=n_copies, N=n_agents,
+                                 reward="simple_spread", max_cycles=horizon)
+        theirs = functools.partial(
+            AgentVecEnv,
+            [functools.partial(simple_spread_v3.parallel_env, N=n_agents, max_cycles=horizon)] * n_copies,
+        )
+        makers = {
+            "A2C, shared MlpPolicy, our env": lambda ours=ours: A2C("MlpPolicy", ours(), **common),
+            "LAPG MultiAgentPolicy, our env": lambda ours=ours: LAPG("MultiAgentPolicy", ours(), learning_rate=1e-3,
+                                                                     **common),
+            "LAPG MultiAgentPolicy, mpe2 env": lambda theirs=theirs: LAPG("MultiAgentPolicy", theirs(),
+                                                                          learning_rate=1e-3, **common),
+        }
+        best = {name: 0.0 for name in makers}
+        for _ in range(1 if args.quick else args.repeats):
+            for name, make in makers.items():
+                best[name] = max(best[name], steps_per_second(make, total))
+        reference = best["A2C, shared MlpPolicy, our env"]
+        for name, value in best.items():
+            print(f"{n_agents:>2} {name:<36} {value:>14.0f} {value / reference:>12.2f}x")
 
 
 if __name__ == "__main__":
