@@ -173,8 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     print(learners)
     for entry in sorted({r.entry for r in found}):
         paths = [os.path.join(out, "figures", f"{entry_folder(entry)}.{fmt}") for fmt in ("png", "svg")]
-        plot_entry([r for r in found if r.entry == entry], paths, title=TITLES.get(entry, entry),
-                   random_return=baselines.get(entry))
+        title = TITLES.get(entry, entry) + (f", stepsize {args.learning_rate:g}" if args.learning_rate else "")
+        plot_entry([r for r in found if r.entry == entry], paths, title=title, random_return=baselines.get(entry))
     print(f"done in {time.time() - start:.0f} s; results under {out}")
     return 0
 

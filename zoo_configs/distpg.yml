@@ -4,6 +4,10 @@
 # `sb3-lapg compare` runs both algorithms on identical set-ups (tests/test_paper_configs.py checks it).
 # See zoo_configs/lapg.yml for the paper's settings and why the main entries differ from them.
 
+# REINFORCE (`--estimators reinforce` or -params estimator:reinforce) at the entries' stepsize 0.003 is unstable
+# in the parallel entries (some seeds collapse after 150-200 iterations); at 0.001 (-params learning_rate:0.001)
+# it learns stably (docs/reproduction.md).
+
 # ---------------------------------------------------------------------------------------------- parallel RL
 # M learners, each its own copy of an M-agent world with the joint action; learner m's reward is times c_m.
 coopnav-parallel-M2:

@@ -19,6 +19,10 @@
 # settings; the main entries use the settings that learn: the leave-one-out baseline (baseline: true, unbiased and
 # local to each learner) and a smaller stepsize.
 
+# REINFORCE (`--estimators reinforce` or -params estimator:reinforce) at the entries' stepsize 0.003 is unstable
+# in the parallel entries (some seeds collapse after 150-200 iterations); at 0.001 (-params learning_rate:0.001)
+# it learns stably (docs/reproduction.md).
+
 # ---------------------------------------------------------------------------------------------- parallel RL
 # M learners, each its own copy of an M-agent world with the joint action; learner m's reward is times c_m.
 coopnav-parallel-M2:

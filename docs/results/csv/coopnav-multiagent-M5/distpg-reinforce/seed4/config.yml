@@ -1,0 +1,30 @@
+algo: distpg
+entry: coopnav-multiagent-M5
+conf_file: zoo_configs/distpg.yml
+source: zoo_configs/distpg.yml:78
+seed: 4
+n_timesteps: 1200000
+overrides: {}
+estimator: reinforce
+entry_as_read:
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 8
+  n_timesteps: 1200000
+  policy: MultiAgentPolicy
+  policy_kwargs: dict(net_arch=[50, 20], activation_fn=nn.ReLU)
+  env_kwargs:
+    N: 5
+    reward: lapg
+    max_cycles: 20
+    reward_coefs:
+    - 1.0
+    - 0.5
+    - 0.2
+    - 0.1
+    - 0.05
+  vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
+  learning_rate: 0.003
+  baseline: true
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
