@@ -18,16 +18,20 @@ install: venv
 
 install-test: venv
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[tests,extra]" torch==2.13.0
+	$(BIN)/pip install --quiet -e ".[tests,extra,zoo,docs]" torch==2.13.0
 
 demo: install
 	$(BIN)/python -m sb3_lapg.demo
 
 lint:
-	$(BIN)/ruff check sb3_lapg tests benchmarks
+	$(BIN)/ruff check .
+
+docs:
+	$(BIN)/python -m sphinx -W --keep-going -q -b html docs docs/_build/html
 
 test: install-test lint
 	$(BIN)/python -m pytest -q
+	$(MAKE) docs
 
 bench: install-test
 	$(BIN)/python benchmarks/bench_gradients.py
