@@ -46,7 +46,7 @@ def make_parser() -> argparse.ArgumentParser:
                      "the controller, ranks 1..M the learners. Launch with torchrun --nproc-per-node M+1.")
     parser.add_argument("--algo", required=True, help="lapg (Algorithm 2) or distpg (Algorithm 1)")
     parser.add_argument("--env", required=True, help="Gymnasium env id of every learner's environment")
-    parser.add_argument("--n-timesteps", type=int, default=None, help="training budget (default: the config's)")
+    parser.add_argument("-n", "--n-timesteps", type=int, default=None, help="training budget (default: the config's)")
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument("-f", "--log-folder", default="logs/distributed", help="run directory (CSV, TB, checkpoint)")
     parser.add_argument("--hp", nargs="+", default=[], metavar="KEY=VALUE",
