@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from abc import abstractmethod
 from collections.abc import Sequence
 from typing import Any
 
@@ -131,17 +132,21 @@ class BatchedVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
 
     # ------------------------------------------------------------------ hooks
+    @abstractmethod
     def _observe(self) -> np.ndarray:
-        raise NotImplementedError
+        """Implemented by the joint (one sub-env per world) and the per-agent VecEnv."""
 
+    @abstractmethod
     def _sub_rewards(self, rewards: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """Implemented by the joint (one sub-env per world) and the per-agent VecEnv."""
 
+    @abstractmethod
     def _core_actions(self, actions: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """Implemented by the joint (one sub-env per world) and the per-agent VecEnv."""
 
+    @abstractmethod
     def _step_infos(self, rewards: np.ndarray, truncated: np.ndarray) -> list[dict[str, Any]]:
-        raise NotImplementedError
+        """Implemented by the joint (one sub-env per world) and the per-agent VecEnv."""
 
     def _copy_seeds(self) -> Sequence[int | None]:
         return self._seeds
