@@ -7,6 +7,7 @@ values are read with ``json.loads`` or ``yaml.safe_load``. Nothing is ever ``eva
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import json
 import math
@@ -110,10 +111,8 @@ class RunConfig:
 # ------------------------------------------------------------------------------------------------ parsing
 def parse_value(text: str) -> Any:
     """A ``--hp`` value: JSON first (so ``1e-3`` is a number), then YAML (``batch``, ``[64, 64]``); never eval."""
-    try:
+    with contextlib.suppress(ValueError):  # not JSON: try YAML
         return json.loads(text)
-    except ValueError:
-        pass
     try:
         return core_config.coerce_number(yaml.safe_load(text))
     except yaml.YAMLError as error:

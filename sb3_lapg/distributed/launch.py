@@ -6,6 +6,7 @@ fault handling (a learner dies and the others carry on), tests and benchmarks st
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -35,10 +36,8 @@ class LocalJob:
         """Exit codes after waiting up to ``timeout`` seconds in all (``None``: still running)."""
         deadline = time.monotonic() + timeout
         for proc in self.procs:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):  # still running: reported as None below
                 proc.wait(timeout=max(0.01, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
         return [proc.poll() for proc in self.procs]
 
     def signal(self, rank: int, sig: int) -> None:
@@ -50,15 +49,11 @@ class LocalJob:
         for proc in self.procs:
             if proc.poll() is None:
                 for sig in (signal.SIGCONT, signal.SIGKILL):
-                    try:
+                    with contextlib.suppress(ProcessLookupError):  # it exited meanwhile
                         os.kill(proc.pid, sig)
-                    except ProcessLookupError:
-                        pass
         for proc in self.procs:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                pass
 
     def output(self, rank: int, stream: str = "err") -> str:
         path = self.output_dir / f"rank{rank}.{stream}"

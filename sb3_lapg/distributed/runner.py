@@ -18,6 +18,7 @@ posted per learner, so late messages always land in a buffer that is read.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import queue
 import sys
@@ -59,11 +60,7 @@ def _say(message: str) -> None:
 
 def logger_formats(config: RunConfig) -> list[str]:
     formats = ["csv"]
-    try:
-        import tensorboard  # noqa: F401
-    except ImportError:
-        pass
-    else:
+    if importlib.util.find_spec("tensorboard") is not None:
         formats.append("tensorboard")
     if config.verbose > 0:
         formats.append("stdout")
