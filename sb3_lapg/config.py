@@ -333,8 +333,25 @@ def env_arguments(env_id: str) -> list[str] | None:
 
 
 # ----------------------------------------------------------------------------------------------- experiment
+class AlgoHyperparams:
+    """``algo_class`` and ``n_steps`` of a run description with ``algo`` and ``hyperparams`` fields (shared by the
+    single-process and the distributed configs)."""
+
+    algo: str
+    hyperparams: dict[str, Any]
+
+    @property
+    def algo_class(self) -> type[DistributedPolicyGradient]:
+        return ALGOS[self.algo]
+
+    @property
+    def n_steps(self) -> int:
+        default = inspect.signature(self.algo_class.__init__).parameters["n_steps"].default
+        return int(self.hyperparams.get("n_steps", default))
+
+
 @dataclass
-class ExperimentConfig:
+class ExperimentConfig(AlgoHyperparams):
     """One entry of a config file, validated and resolved.
 
     :param name: the entry name (an env id or an experiment name).
@@ -369,14 +386,6 @@ class ExperimentConfig:
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
 
-    @property
-    def algo_class(self) -> type[DistributedPolicyGradient]:
-        return ALGOS[self.algo]
-
-    @property
-    def n_steps(self) -> int:
-        default = inspect.signature(self.algo_class.__init__).parameters["n_steps"].default
-        return int(self.hyperparams.get("n_steps", default))
 
     def make_env(self, seed: int | None = None) -> VecEnv:
         """The training VecEnv: ``n_envs`` sub-envs of ``env_id`` (seeded ``seed + i``), then the VecEnv wrappers.

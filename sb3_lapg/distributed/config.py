@@ -8,7 +8,6 @@ values are read with ``json.loads`` or ``yaml.safe_load``. Nothing is ever ``eva
 from __future__ import annotations
 
 import contextlib
-import inspect
 import json
 import math
 from collections.abc import Callable
@@ -35,7 +34,7 @@ class ConfigError(core_config.ConfigError):
 
 
 @dataclass
-class RunConfig:
+class RunConfig(core_config.AlgoHyperparams):
     """Everything a controller or learner needs; every rank builds the same one from the same arguments.
 
     :param algo: ``"lapg"`` (Algorithm 2) or ``"distpg"`` (Algorithm 1).
@@ -83,14 +82,6 @@ class RunConfig:
     torch_threads: int = 1
     verbose: int = 0
 
-    @property
-    def algo_class(self) -> type[DistributedPolicyGradient]:
-        return ALGOS[self.algo]
-
-    @property
-    def n_steps(self) -> int:
-        default = inspect.signature(self.algo_class.__init__).parameters["n_steps"].default
-        return int(self.hyperparams.get("n_steps", default))
 
     @property
     def n_iterations(self) -> int:
