@@ -56,7 +56,8 @@ def exact_return_and_estimator_moments(weight: th.Tensor, bias: th.Tensor, gamma
     """J(θ) = E[Σ_t γ^t r_t] by enumeration, its gradient by autograd, and the exact mean and variance of one
     episode's estimate of ∇L = −∇J (per coordinate) under the same enumeration.
 
-    :param values: a state baseline V(s) of the loss; the estimate's weight at step τ is then w_τ − γ^τ V(s_τ).
+    :param values: a state baseline V(s) of the loss, ``(N_STATES,)``, or a time-and-state one V(τ, s),
+        ``(HORIZON, N_STATES)``; the estimate's weight at step τ is then w_τ − γ^τ V(s_τ) (resp. V(τ, s_τ)).
     """
     weight = weight.detach().double().requires_grad_(True)
     bias = bias.detach().double().requires_grad_(True)
@@ -80,7 +81,9 @@ def exact_return_and_estimator_moments(weight: th.Tensor, bias: th.Tensor, gamma
         else:
             coef = np.full(HORIZON, losses.sum())
         if values is not None:
-            coef = coef - gamma ** np.arange(HORIZON) * np.asarray(values)[list(states)]
+            table = np.asarray(values)
+            baseline = table[list(states)] if table.ndim == 1 else table[np.arange(HORIZON), list(states)]
+            coef = coef - gamma ** np.arange(HORIZON) * baseline
         g = th.autograd.grad((th.as_tensor(coef) * logp).sum(), [weight, bias], retain_graph=True)
         g = th.cat([x.reshape(-1) for x in g])
         mean = mean + prob.detach() * g

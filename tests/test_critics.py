@@ -26,7 +26,7 @@ def tabular_model(model_class, estimator: str, lr: float = 0.05, **kwargs):
     model = model_class("MlpPolicy", env, learning_rate=lr, n_steps=HORIZON * N_EPISODES, gamma=0.9,
                         estimator=estimator, baseline="critic", seed=3,
                         policy_kwargs=dict(net_arch=[], optimizer_kwargs=dict(momentum=0.0)),
-                        critic_kwargs=dict(net_arch=[]), **kwargs)
+                        critic_kwargs=dict(net_arch=[], time_feature=False), **kwargs)
     with th.no_grad():
         model.policy.action_net.weight.copy_(WEIGHT)
         model.policy.action_net.bias.copy_(BIAS)
@@ -39,6 +39,7 @@ def set_critic(model, values_per_learner: list[np.ndarray]) -> None:
     with th.no_grad():
         layer.weight.copy_(th.tensor(np.stack(values_per_learner), dtype=th.float32)[:, :, None])
         layer.bias.zero_()
+        model.critics.scale.fill_(1.0)
 
 
 @pytest.mark.parametrize("estimator", ["gpomdp", "reinforce"])
@@ -125,8 +126,8 @@ def test_save_load_keeps_each_critic_and_its_optimizer(model_class, tmp_path) ->
     for key in saved["state"]:
         assert all(th.equal(th.as_tensor(saved["state"][key][k]), th.as_tensor(restored["state"][key][k]))
                    for k in saved["state"][key])
-    obs = make_vec_env("CartPole-v1", n_envs=2, seed=5).reset()
-    assert np.array_equal(model.critics.values(th.as_tensor(obs)[None]), loaded.critics.values(th.as_tensor(obs)[None]))
+    obs, steps = th.as_tensor(make_vec_env("CartPole-v1", n_envs=2, seed=5).reset())[None], th.tensor([[3, 7]])
+    assert np.array_equal(model.critics.values(obs, steps), loaded.critics.values(obs, steps))
 
 
 def test_critic_options_are_checked() -> None:
@@ -146,11 +147,53 @@ def test_multi_agent_critic_is_agent_m_on_its_own_view() -> None:
 
     env = cooperative_navigation_v0.agent_vec_env(n_copies=4, N=3, max_cycles=10)
     model = LAPG("MultiAgentPolicy", env, n_steps=20, seed=0, baseline="critic")
-    assert model.critics.n_learners == 3 and model.critics.net.in_features == env.observation_space.shape[0]
+    # agent m's view and the step's position in its episode (the time feature, scaled by max_cycles)
+    assert model.critics.n_learners == 3 and model.critics.net.in_features == env.observation_space.shape[0] + 1
+    assert model.critic_horizon == 10
     model.collect_round()
     values = model._critic_values()
     obs = th.as_tensor(model.rollout_buffer.observations).reshape(-1, 3, env.observation_space.shape[0])
-    direct = model.critics.values(obs).reshape(values.shape)
+    steps = th.as_tensor(np.arange(20) % 10)[:, None, None].expand(20, 4, 3).reshape(-1, 3)
+    direct = model.critics.values(obs, steps).reshape(values.shape)
     assert np.array_equal(values, direct)
     step = model.learner_step()
     assert th.isfinite(step.fresh).all() and step.fresh.shape == (3, model.n_params)
+
+
+def test_time_feature_critic_is_unbiased_against_enumeration() -> None:
+    """A critic of (s_τ, τ) — the time feature — is still a baseline: the expected step equals the exact gradient,
+    whatever its weights; tolerance from the exact variance of the estimator with that very baseline. The true
+    finite-horizon values V(τ, s) also lower the variance below the best state-only baseline (enumeration)."""
+    gamma, lr = 0.9, 0.05
+    model = tabular_model(DistPG, "gpomdp", lr)
+    model.critic_kwargs = dict(net_arch=[], time_feature=True, horizon=HORIZON)
+    model.critic_horizon = None
+    model._setup_model()
+    with th.no_grad():
+        model.policy.action_net.weight.copy_(WEIGHT)
+        model.policy.action_net.bias.copy_(BIAS)
+    layer = model.critics.net.layers[0]
+    rng = np.random.default_rng(0)
+    with th.no_grad():  # arbitrary state weights and a strong time weight, per learner
+        layer.weight.copy_(th.tensor(rng.normal(size=(len(SCALES), N_STATES + 1, 1)), dtype=th.float32))
+        layer.bias.copy_(th.tensor(rng.normal(size=layer.bias.shape), dtype=th.float32))
+        model.critics.scale.fill_(1.0)
+    model.critics.n_epochs = 1
+    model.critics.optimizer.param_groups[0]["lr"] = 0.0  # the critic stays as set (the fit may not move it)
+    tau = np.arange(HORIZON)[:, None]
+    w, b = layer.weight.detach().double().numpy()[..., 0], layer.bias.detach().double().numpy().reshape(len(SCALES))
+    tables = [w[m, :N_STATES][None, :] + w[m, N_STATES] * tau / HORIZON + b[m] for m in range(len(SCALES))]
+    _, grad_J, _, _ = exact_return_and_estimator_moments(WEIGHT, BIAS, gamma, "gpomdp")
+    variances = []
+    for m, c in enumerate(SCALES):  # learner m's estimate of c_m·∇L with baseline tables[m] = (c_m · tables[m]/c_m)
+        _, _, mean_m, var_m = exact_return_and_estimator_moments(WEIGHT, BIAS, gamma, "gpomdp", tables[m] / c)
+        assert th.allclose(mean_m, -grad_J, atol=1e-10)
+        variances.append(c**2 * var_m)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    before = model.parameter_vector().double()
+    model.learn(len(SCALES) * HORIZON * N_EPISODES)
+    step = model.parameter_vector().double() - before
+    expected = lr * sum(SCALES) * grad_J
+    std = lr * th.sqrt(sum(variances) / N_EPISODES)
+    assert th.all((step - expected).abs() <= 5 * std + 1e-9), (step - expected, std)
+    assert ((step + expected).abs() > 5 * std).any(), "the tolerance must be able to tell a sign error"

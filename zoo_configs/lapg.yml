@@ -120,6 +120,23 @@ coopnav-multiagent-M5:
   D: 10
   sigma2: 0.0
 
+coopnav-multiagent-M5-N10:
+  # The paper's M = 5 multi-agent set-up literally: one world copy, N = 10 episodes per learner per iteration.
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 1
+  n_timesteps: 150000             # K = 150 iterations (5 agent sub-envs x 200 steps)
+  policy: MultiAgentPolicy
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
+  vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
+  learning_rate: 0.003
+  baseline: true
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+  D: 10
+  sigma2: 0.0
+
 # ------------------------------------------------------------------------- the paper's literal settings
 # stepsize 0.01, no baseline: kept so that the negative result can be re-run (it does not learn).
 coopnav-parallel-M2-paper:

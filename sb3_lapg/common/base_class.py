@@ -37,7 +37,14 @@ from torch.func import functional_call
 from sb3_lapg.common.batch import LearnerBatch
 from sb3_lapg.common.critics import LocalCritics, critic_settings
 from sb3_lapg.common.errors import NonFiniteError
-from sb3_lapg.common.estimators import ESTIMATORS, Estimator, batched_gradients, episode_ids, loss_to_go
+from sb3_lapg.common.estimators import (
+    ESTIMATORS,
+    Estimator,
+    batched_gradients,
+    episode_ids,
+    loss_to_go,
+    steps_in_episode,
+)
 from sb3_lapg.common.layout import SETTINGS, LearnerLayout, resolve_layout
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
@@ -196,6 +203,7 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         self.baseline = baseline
         self.critic_kwargs = critic_kwargs
         self.critics: LocalCritics | None = None
+        self.critic_horizon: int | None = None
         self.setting = setting
         self.n_episodes = n_episodes
         self._warned: set[str] = set()  # warnings given once per model
@@ -260,8 +268,11 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
                          else MultiAgentSetting(self.layout, self.policy))
         self.n_params = sum(p.numel() for p in self.policy.parameters())
         if baseline_kind(self.baseline) == "critic":
-            self.critics = LocalCritics(self.n_learners, self.observation_space,
-                                        **critic_settings(self.critic_kwargs)).to(self.device)
+            settings = critic_settings(self.critic_kwargs)
+            if getattr(self, "critic_horizon", None) is None:  # fixed at the first set-up, saved with the model
+                self.critic_horizon = settings.pop("horizon", None) or episode_horizon(self.env, self.n_steps)
+            settings["horizon"] = self.critic_horizon
+            self.critics = LocalCritics(self.n_learners, self.observation_space, **settings).to(self.device)
         # On load, SB3 restores __dict__ before calling _setup_model: keep the restored lazy state.
         loading_trained = self.communication is not None and self.communication.n_iterations > 0
         if self.communication is None:
@@ -526,7 +537,8 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
     def _critic_values(self) -> np.ndarray:
         """V_m(s_t) of the learner of every sub-env, ``(n_steps, n_envs)``."""
         buffer = self.rollout_buffer
-        return self.critics.values(self._by_learner(buffer.observations)).reshape(buffer.rewards.shape)
+        steps = self._by_learner(steps_in_episode(buffer.episode_starts))
+        return self.critics.values(self._by_learner(buffer.observations), steps).reshape(buffer.rewards.shape)
 
     def _fit_critics(self) -> None:
         """Each V_m regresses learner m's own discounted loss-to-go on its own kept steps."""
@@ -534,7 +546,8 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         ids, _ = episode_ids(buffer.episode_starts, self.rollout_last_dones)
         targets = loss_to_go(-buffer.rewards, ids, self.gamma)
         mse = self.critics.fit(self._by_learner(buffer.observations), self._by_learner(targets).cpu().numpy(),
-                               self._by_learner(ids >= 0).cpu().numpy())
+                               self._by_learner(ids >= 0).cpu().numpy(),
+                               self._by_learner(steps_in_episode(buffer.episode_starts)))
         self.logger.record("train/critic_loss", mse)
 
     def _check_observation_finite(self, obs: Any) -> None:
@@ -731,6 +744,20 @@ def baseline_kind(baseline: bool | str) -> str:
         raise ValueError(f"baseline={short(baseline)} is invalid: allowed values are True, False, "
                          f"{', '.join(repr(b) for b in BASELINES)}")
     return baseline
+
+
+def episode_horizon(env: VecEnv | None, default: int) -> int:
+    """The episode length cap of the env's sub-envs when it says (Gymnasium's ``spec.max_episode_steps``, a
+    PettingZoo-style ``max_cycles``), else ``default``: the scale of the critics' time feature."""
+    if env is not None:
+        for name, read in (("spec", lambda v: getattr(v, "max_episode_steps", None)), ("max_cycles", lambda v: v)):
+            try:
+                value = read(env.get_attr(name, indices=[0])[0])
+            except (AttributeError, TypeError, IndexError):
+                continue
+            if isinstance(value, (int, np.integer)) and 0 < value <= MAX_N_STEPS:
+                return int(value)
+    return int(default)
 
 
 def _pettingzoo_conversion(env: Any) -> str | None:

@@ -19,16 +19,18 @@ from torch import nn
 from sb3_lapg.common.stacked import StackedMLP
 from sb3_lapg.validation import check_int, check_real, short
 
-CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "n_epochs": 10}
+CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "n_epochs": 10, "time_feature": True}
+#: weight of the newest batch in the running scale of the targets
+SCALE_MOMENTUM = 0.1
 
 
 def critic_settings(critic_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     """``critic_kwargs`` completed with :data:`CRITIC_DEFAULTS` and checked (each error names the key)."""
     given = dict(critic_kwargs or {})
-    unknown = set(given) - {*CRITIC_DEFAULTS, "activation_fn"}
+    allowed = {*CRITIC_DEFAULTS, "activation_fn", "horizon"}
+    unknown = set(given) - allowed
     if unknown:
-        raise ValueError(f"critic_kwargs has unknown keys {sorted(unknown)}; allowed: "
-                         f"{sorted([*CRITIC_DEFAULTS, 'activation_fn'])}")
+        raise ValueError(f"critic_kwargs has unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
     settings = {**CRITIC_DEFAULTS, "activation_fn": nn.Tanh, **given}
     arch = settings["net_arch"]
     if not isinstance(arch, (list, tuple)) or len(arch) > 16:
@@ -37,6 +39,10 @@ def critic_settings(critic_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     settings["learning_rate"] = check_real("critic_kwargs['learning_rate']", settings["learning_rate"], 0.0,
                                            low_open=True)
     settings["n_epochs"] = check_int("critic_kwargs['n_epochs']", settings["n_epochs"], 1, 10_000)
+    if "horizon" in settings:
+        settings["horizon"] = check_int("critic_kwargs['horizon']", settings["horizon"], 1, 10_000_000)
+    if not isinstance(settings["time_feature"], (bool, np.bool_)):
+        raise ValueError(f"critic_kwargs['time_feature']={short(settings['time_feature'])} is invalid: True or False")
     return settings
 
 
@@ -49,58 +55,85 @@ class LocalCritics(nn.Module):
     :param activation_fn: activation of the hidden layers.
     :param learning_rate: Adam's stepsize for the critics.
     :param n_epochs: full-batch Adam steps per iteration.
+    :param time_feature: also feed the step's position τ in its episode, as τ / ``horizon``: with a finite horizon
+        the loss-to-go depends on the time left, and a baseline b(s_τ, τ) keeps the estimator unbiased all the same.
+    :param horizon: the scale of the time feature (the episode length cap, when known).
+
+    Every V_m regresses its targets divided by a running root-mean-square of learner m's own targets, so one
+    stepsize fits learners of any reward scale; :meth:`values` multiplies the scale back.
     """
 
     def __init__(self, n_learners: int, observation_space: spaces.Space, net_arch: list[int],
-                 activation_fn: type[nn.Module] = nn.Tanh, learning_rate: float = 1e-3, n_epochs: int = 10) -> None:
+                 activation_fn: type[nn.Module] = nn.Tanh, learning_rate: float = 1e-3, n_epochs: int = 10,
+                 time_feature: bool = True, horizon: int = 1) -> None:
         super().__init__()
         self.n_learners = n_learners
         self.observation_space = observation_space
         self.n_epochs = n_epochs
+        self.time_feature = bool(time_feature)
+        self.horizon = max(1, int(horizon))
         in_features = (sum(get_flattened_obs_dim(s) for s in observation_space.spaces.values())
                        if isinstance(observation_space, spaces.Dict) else get_flattened_obs_dim(observation_space))
-        self.net = StackedMLP(n_learners, in_features, [*net_arch, 1], activation_fn)
+        self.net = StackedMLP(n_learners, in_features + self.time_feature, [*net_arch, 1], activation_fn)
         self.net.reset_parameters(hidden_gain=float(np.sqrt(2)), output_gain=1.0)  # SB3's critic initialisation
+        # learner m's running RMS of its targets (0: not set yet, so the first baseline is 0)
+        self.register_buffer("scale", th.zeros(n_learners))
         self.optimizer = th.optim.Adam(self.net.parameters(), lr=learning_rate)
 
-    def features(self, obs: Any) -> th.Tensor:
-        """Preprocessed, flattened observations ``(..., M, in)`` (one-hot, image scaling as SB3 does)."""
+    def features(self, obs: Any, steps: Any = None) -> th.Tensor:
+        """Preprocessed, flattened observations ``(..., M, in)`` (one-hot, image scaling as SB3 does), and the time
+        feature from ``steps`` ``(..., M)``, each step's position in its episode."""
         def flat(x: th.Tensor, space: spaces.Space) -> th.Tensor:
             lead = x.shape[: x.dim() - len(space.shape)]
             out = preprocess_obs(x.reshape(-1, *space.shape), space, normalize_images=True).float()
             return out.reshape(*lead, -1)
 
         if isinstance(self.observation_space, spaces.Dict):
-            return th.cat([flat(obs[k], s) for k, s in self.observation_space.spaces.items()], dim=-1)
-        return flat(obs, self.observation_space)
+            out = th.cat([flat(obs[k], s) for k, s in self.observation_space.spaces.items()], dim=-1)
+        else:
+            out = flat(obs, self.observation_space)
+        if self.time_feature:
+            if steps is None:
+                raise ValueError("these critics use the time feature: pass every step's position in its episode")
+            time = th.as_tensor(steps, dtype=out.dtype, device=out.device) / self.horizon
+            out = th.cat([out, time.reshape(*out.shape[:-1], 1)], dim=-1)
+        return out
 
-    def forward(self, obs: Any) -> th.Tensor:
-        return self.net(self.features(obs)).squeeze(-1)
+    def forward(self, obs: Any, steps: Any = None) -> th.Tensor:
+        """V_m in units of learner m's target scale."""
+        return self.net(self.features(obs, steps)).squeeze(-1)
 
     @th.no_grad()
-    def values(self, obs: Any) -> np.ndarray:
+    def values(self, obs: Any, steps: Any = None) -> np.ndarray:
         """V_m(s) as a float64 array, detached: the baseline of this iteration, taken BEFORE :meth:`fit`."""
-        return self(obs).double().cpu().numpy()
+        return (self(obs, steps) * self.scale).double().cpu().numpy()
 
-    def fit(self, obs: Any, targets: np.ndarray, mask: np.ndarray) -> float:
-        """``n_epochs`` Adam steps on Σ_m mean_τ (V_m(s_τ) − G_τ)² over each learner's own kept steps.
+    def fit(self, obs: Any, targets: np.ndarray, mask: np.ndarray, steps: Any = None) -> float:
+        """``n_epochs`` Adam steps on Σ_m mean_τ (V_m(s_τ) − G_τ)² / scale_m² over each learner's own kept steps.
 
         :param obs: ``(n, M, *obs_shape)``.
         :param targets: ``(n, M)`` loss-to-go G_τ.
         :param mask: ``(n, M)`` which steps count (kept episodes).
-        :return: the mean squared error before the first step.
+        :param steps: ``(n, M)`` each step's position in its episode (for the time feature).
+        :return: the mean squared error (in the targets' units) before the first step.
         """
         device = next(self.parameters()).device
         target = th.as_tensor(targets, dtype=th.float32, device=device)
         weight = th.as_tensor(mask, dtype=th.float32, device=device)
         weight = weight / weight.sum(dim=0, keepdim=True).clamp(min=1.0)  # a mean per learner
-        features = self.features(obs).detach()
+        with th.no_grad():
+            rms = (weight * target**2).sum(dim=0).sqrt()
+            fresh = self.scale == 0
+            self.scale.copy_(th.where(fresh, rms, (1 - SCALE_MOMENTUM) * self.scale + SCALE_MOMENTUM * rms))
+            self.scale.clamp_(min=1e-8)
+        scaled = target / self.scale
+        features = self.features(obs, steps).detach()
         first = float("nan")
         for epoch in range(self.n_epochs):
-            error = self.net(features).squeeze(-1) - target
+            error = self.net(features).squeeze(-1) - scaled
             loss = (weight * error**2).sum()  # Σ_m of learner m's own mean: members do not share gradients
             if epoch == 0:
-                first = float(loss.detach()) / self.n_learners
+                first = float((weight * (error.detach() * self.scale) ** 2).sum()) / self.n_learners
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()

@@ -106,6 +106,13 @@ def subtract_baseline(weights: np.ndarray, ids: np.ndarray, pooled: bool = False
     return out
 
 
+def steps_in_episode(episode_starts: np.ndarray) -> np.ndarray:
+    """``(n_steps, n_cols)`` every step's position τ in its episode (0 at an episode start)."""
+    starts = np.asarray(episode_starts, dtype=bool)
+    t = np.arange(starts.shape[0])[:, None]
+    return t - np.maximum.accumulate(np.where(starts, t, 0), axis=0)
+
+
 def loss_to_go(losses: np.ndarray, ids: np.ndarray, gamma: float) -> np.ndarray:
     """``G_τ = Σ_{t ≥ τ} γ^{t−τ} ℓ_t`` within τ's episode (the regression target of a value function of the loss),
     zero on dropped steps. ``(n_steps, n_cols)``."""
