@@ -203,6 +203,10 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         self.algorithm = type(self).__name__
         #: set by :mod:`sb3_lapg.torchrun` to the run's configuration (saved, checked on resume)
         self.run_fingerprint: dict[str, str] | None = None
+        #: set by :mod:`sb3_lapg.torchrun`'s controller: ``(M, S)`` float64, row m learner m's own critic as it sent it
+        #: at a checkpoint (:meth:`~sb3_lapg.common.critics.LocalCritics.state_vector`), NaN until it did; saved, so a
+        #: resumed run gives every learner its critic back. Empty otherwise (this model's own ``critics`` are used).
+        self.learner_critic_states: th.Tensor = th.empty(0, dtype=th.float64)
         self.layout: LearnerLayout | None = None
         self.communication: CommunicationLedger | None = None
         self.rule: CommunicationRule | None = None
@@ -296,10 +300,14 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         state_dicts, variables = super()._get_torch_save_params()
         if self.critics is not None:  # each learner's V_m and its optimizer: local state, saved, never uploaded
             state_dicts = [*state_dicts, "critics", "critics.optimizer"]
-        return state_dicts, [*variables, "_lagged_gradients"]
+        variables = [*variables, "_lagged_gradients"]
+        if self.learner_critic_states.numel() > 0:
+            variables.append("learner_critic_states")
+        return state_dicts, variables
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_setting", "_warned"]
+        # learner_critic_states travels in pytorch_variables.pth (when not empty), never as pickled data
+        return [*super()._excluded_save_params(), "_setting", "_warned", "learner_critic_states"]
 
     # ------------------------------------------------------------------------------------------- parameters
     def parameter_vector(self) -> th.Tensor:

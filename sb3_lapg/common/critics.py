@@ -105,3 +105,66 @@ class LocalCritics(nn.Module):
             loss.backward()
             self.optimizer.step()
         return first
+
+    # ------------------------------------------------------------------------------------------ state vectors
+    # One learner's critic state as one flat float64 vector, so it can travel as plain numbers (never a pickle):
+    # its parameters, Adam's first and second moments (each in ``net.parameters()`` order, member m's slice), then
+    # Adam's step count per parameter tensor. float32 → float64 is exact, so a round trip is bit-identical.
+    def _member_sizes(self) -> list[int]:
+        return [p.numel() // self.n_learners for p in self.net.parameters()]
+
+    @property
+    def member_state_size(self) -> int:
+        """S, the length of one learner's :meth:`state_vector`: 3 · (its parameters) + (parameter tensors)."""
+        sizes = self._member_sizes()
+        return 3 * sum(sizes) + len(sizes)
+
+    def state_vector(self, member: int = 0) -> th.Tensor:
+        """Learner ``member``'s V_m and its Adam state as a float64 ``(S,)`` CPU vector (a copy)."""
+        values, exp_avgs, exp_avg_sqs, steps = [], [], [], []
+        for p in self.net.parameters():
+            state = self.optimizer.state.get(p) or {}  # empty before the first fit: Adam's zeros
+            zeros = th.zeros_like(p[member])
+            for out, value in ((values, p[member]), (exp_avgs, state["exp_avg"][member] if state else zeros),
+                               (exp_avg_sqs, state["exp_avg_sq"][member] if state else zeros)):
+                out.append(value.detach().reshape(-1).to("cpu", th.float64))
+            steps.append(float(state["step"]) if state else 0.0)
+        return th.cat([*values, *exp_avgs, *exp_avg_sqs, th.tensor(steps, dtype=th.float64)])
+
+    def check_state_vector(self, vector: th.Tensor) -> None:
+        """Raise ``ValueError`` unless ``vector`` can be one learner's :meth:`state_vector`: float64 ``(S,)``, finite,
+        second moments ≥ 0, step counts integers in [0, 2**53]."""
+        size = self.member_state_size
+        if not isinstance(vector, th.Tensor) or vector.dtype != th.float64 or tuple(vector.shape) != (size,):
+            shape = tuple(vector.shape) if isinstance(vector, th.Tensor) else type(vector).__name__
+            dtype = vector.dtype if isinstance(vector, th.Tensor) else None
+            raise ValueError(f"a critic state must be a float64 vector of shape ({size},); got {shape} {dtype}")
+        if not bool(th.isfinite(vector).all()):
+            raise ValueError(f"the critic state has {int((~th.isfinite(vector)).sum())} non-finite value(s)")
+        n = sum(self._member_sizes())
+        if bool((vector[2 * n: 3 * n] < 0).any()):
+            raise ValueError("the critic state has negative second moments (Adam's exp_avg_sq)")
+        steps = vector[3 * n:]
+        if not bool(((steps == steps.round()) & (steps >= 0) & (steps <= 2.0**53)).all()):
+            raise ValueError(f"the critic state's step counts {steps.tolist()} are not integers in [0, 2**53]")
+
+    def load_state_vector(self, vector: th.Tensor, member: int = 0) -> None:
+        """Set learner ``member``'s V_m and Adam state from a :meth:`state_vector` (checked first; nothing is changed
+        when it fails). A step count of 0 with zero moments is Adam's fresh state, so loading it changes nothing."""
+        self.check_state_vector(vector)
+        sizes, params = self._member_sizes(), list(self.net.parameters())
+        n = sum(sizes)
+        chunks = [list(vector[i * n:(i + 1) * n].split(sizes)) for i in range(3)]
+        with th.no_grad():
+            for i, p in enumerate(params):
+                value, exp_avg, exp_avg_sq = (c[i].reshape(p[member].shape).to(p.device, p.dtype) for c in chunks)
+                p[member].copy_(value)
+                state = self.optimizer.state[p]
+                if not state:  # Adam's own initial state, for the whole stacked tensor
+                    state["step"] = th.tensor(0.0, dtype=th.float32)
+                    state["exp_avg"] = th.zeros_like(p, memory_format=th.preserve_format)
+                    state["exp_avg_sq"] = th.zeros_like(p, memory_format=th.preserve_format)
+                state["exp_avg"][member].copy_(exp_avg)
+                state["exp_avg_sq"][member].copy_(exp_avg_sq)
+                # one count per stacked tensor: with several members, every member shares it (they fit together)
+                state["step"] = th.tensor(float(vector[3 * n + i]), dtype=state["step"].dtype)

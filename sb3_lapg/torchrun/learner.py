@@ -44,7 +44,8 @@ def _torch_rng(seed: int) -> Iterator[None]:
 
 
 class LearnerStep:
-    """Learner m: its own environment and policy copy, and ∇̂_m(θ̂_m), the last gradient it uploaded.
+    """Learner m: its own environment and policy copy, ∇̂_m(θ̂_m), the last gradient it uploaded, and with
+    ``baseline="critic"`` its own critic V_m (fitted here, after the gradient; it leaves only for a checkpoint).
 
     :meth:`step` is one iteration of Algorithm 2 at the learner: sample N·T steps under θ^k, compute
     ∇̂_m = ∇̂_{N,T} L_m(θ^k) (eq. (9)) with the algorithm's own estimator, evaluate the LAPG condition (eq. (15))
@@ -72,6 +73,25 @@ class LearnerStep:
     def rule_size(self) -> int:
         """Size of the rule state in a HEADER."""
         return self.rule.state_size
+
+    @property
+    def critic_size(self) -> int:
+        """S, the size of this learner's critic state (0: ``baseline`` is not ``"critic"``)."""
+        critics = self.model.critics
+        return critics.member_state_size if critics is not None else 0
+
+    def critic_state(self) -> th.Tensor:
+        """V_m and its Adam state as a float64 vector (sent to the controller for a checkpoint)."""
+        if self.model.critics is None:
+            raise RuntimeError(f"learner {self.learner} has no critic (baseline is not 'critic')")
+        return self.model.critics.state_vector()
+
+    def restore_critic(self, state: th.Tensor) -> None:
+        """Replace V_m and its Adam state by the checkpoint's (on a resume); ``ValueError`` if it is not a valid
+        state of this learner's critic (nothing is changed then)."""
+        if self.model.critics is None:
+            raise ValueError(f"learner {self.learner} has no critic (baseline is not 'critic')")
+        self.model.critics.load_state_vector(state)
 
     def resync(self, lagged: th.Tensor) -> None:
         """Replace ∇̂_m(θ̂_m) by the controller's copy (after a restart or a missed iteration)."""

@@ -11,15 +11,23 @@ LAGGED      controller → m  only with ``FLAG_RESYNC``: the controller's ∇̂_
 REPORT      m → controller  k, the "I upload" flag, timesteps, mean return,         48
                             ‖δ∇_m^k‖² and the trigger's right-hand side
 PAYLOAD     m → controller  only when m uploads: the innovation δ∇_m^k              4 · P
+RESTORE     controller → m  only with ``FLAG_RESTORE`` (a resumed run): learner m's  8 · S
+                            critic state from the checkpoint
+CRITIC      m → controller  only with ``FLAG_CHECKPOINT``: m's critic state after   8 · S
+                            iteration k, for the checkpoint
 ==========  ==============  ======================================================  ==========================
 
 P is the number of actor parameters (θ), R the size of the rule's state (D for LAPG, 0 for DistPG); θ and the
-gradients travel in the policy's dtype (4 bytes for float32). A skipped upload costs one 48-byte REPORT and no
-gradient bytes. Each message type has its own tag, and messages of one tag between two ranks arrive in order, so a
-late message is recognised by the k it carries (REPORT) or by the REPORT it follows (PAYLOAD).
+gradients travel in the policy's dtype (4 bytes for float32). S is the size of one learner's critic state with
+``baseline="critic"`` (:meth:`~sb3_lapg.common.critics.LocalCritics.state_vector`: parameters, Adam's moments and
+step counts, float64 so that the float32 values travel exactly); RESTORE and CRITIC are checkpoint traffic, counted
+apart from the gradient traffic (they never carry a gradient, and the ledger never sees them). A skipped upload
+costs one 48-byte REPORT and no gradient bytes. Each message type has its own tag, and messages of one tag between
+two ranks arrive in order, so a late message is recognised by the k it carries (REPORT) or by the REPORT it follows
+(PAYLOAD, CRITIC).
 
 With a shared secret (:mod:`~sb3_lapg.torchrun.auth`) every message is followed by its 32-byte HMAC tag.
-:class:`Wire` seals and opens the four messages and checks what can be checked from a message alone (its size,
+:class:`Wire` seals and opens the messages and checks what can be checked from a message alone (its size,
 finite values, the ranges of the REPORT fields); the controller's loop checks the rest (the iteration it asked).
 """
 
@@ -37,11 +45,16 @@ TAG_HEADER = 1
 TAG_LAGGED = 2
 TAG_REPORT = 3
 TAG_PAYLOAD = 4
+TAG_CRITIC = 5
+TAG_RESTORE = 6
 
 FLAG_FORCE_UPLOAD = 1  # k = 1 of Algorithm 2: every learner uploads
 FLAG_RESYNC = 2  # a LAGGED message follows: the learner's copy of ∇̂_m(θ̂_m) is replaced by the controller's
 FLAG_STOP = 4  # training is over: the learner exits
-_ALL_FLAGS = FLAG_FORCE_UPLOAD | FLAG_RESYNC | FLAG_STOP
+FLAG_CHECKPOINT = 8  # iteration k is checkpointed: after its REPORT (and PAYLOAD) the learner sends its CRITIC
+FLAG_RESTORE = 16  # a RESTORE message follows (after LAGGED): the learner's critic is replaced by the checkpoint's
+_CRITIC_FLAGS = FLAG_CHECKPOINT | FLAG_RESTORE
+_ALL_FLAGS = FLAG_FORCE_UPLOAD | FLAG_RESYNC | FLAG_STOP | _CRITIC_FLAGS
 #: iterations are float64 fields on the wire: integers up to 2**53 are exact
 _MAX_ITERATION = 2**53
 
@@ -126,6 +139,11 @@ def unpack_report(buffer: th.Tensor) -> Report:
     return Report(int(v[0]), bool(v[1]), int(v[2]), float(v[3]), float(v[4]), float(v[5]))
 
 
+def critic_nbytes(critic_size: int) -> int:
+    """Bytes of a CRITIC or RESTORE message: S float64 values."""
+    return 8 * critic_size
+
+
 def _itemsize(dtype: th.dtype) -> int:
     return th.empty((), dtype=dtype).element_size()
 
@@ -165,7 +183,7 @@ def as_bytes(vector: th.Tensor) -> th.Tensor:
 
 
 class Wire:
-    """The four messages of one run as they travel: packed, sealed with the run's :class:`MessageAuth` (an
+    """The messages of one run as they travel: packed, sealed with the run's :class:`MessageAuth` (an
     HMAC tag after each message when there is a secret) and, on receipt, opened and checked.
 
     Every ``open_*`` raises :class:`~sb3_lapg.torchrun.auth.AuthError` when the tag does not verify and
@@ -177,10 +195,15 @@ class Wire:
     :param rule_size: R.
     :param dtype: θ's dtype.
     :param n_steps: the steps one learner samples per iteration (the only valid REPORT ``timesteps``).
+    :param critic_size: S, the size of one learner's critic state (0: the run has no critics, and a HEADER that
+        asks for one is refused).
     """
 
-    def __init__(self, auth: MessageAuth, n_params: int, rule_size: int, dtype: th.dtype, n_steps: int) -> None:
+    def __init__(self, auth: MessageAuth, n_params: int, rule_size: int, dtype: th.dtype, n_steps: int,
+                 critic_size: int = 0) -> None:
         self.auth = auth
+        self.critic_size = critic_size
+        self.critic_nbytes = critic_nbytes(critic_size) + auth.overhead
         self.n_params = n_params
         self.rule_size = rule_size
         self.dtype = dtype
@@ -200,6 +223,14 @@ class Wire:
     def seal_report(self, report: Report, sender: int) -> th.Tensor:
         return self.auth.seal(as_bytes(pack_report(report)), TAG_REPORT, sender, 0, report.iteration)
 
+    def seal_critic(self, state: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
+        """A CRITIC (``kind=TAG_CRITIC``, learner → controller) or RESTORE (``TAG_RESTORE``) message of iteration k:
+        a float64 critic state's raw bytes."""
+        if state.dtype != th.float64 or tuple(state.shape) != (self.critic_size,):
+            raise ValueError(f"a critic state must be float64 of shape ({self.critic_size},); got "
+                             f"{tuple(state.shape)} {state.dtype}")
+        return self.auth.seal(as_bytes(state), kind, sender, receiver, iteration)
+
     # ---- receiving
     def _body(self, message: th.Tensor, nbytes: int, what: str) -> th.Tensor:
         if message.dtype != th.uint8 or message.dim() != 1 or message.numel() != nbytes:
@@ -215,6 +246,9 @@ class Wire:
             raise MessageError("HEADER has a non-integer iteration or non-finite fields")
         if fields[1] != int(fields[1]) or int(fields[1]) & ~_ALL_FLAGS or fields[1] < 0:
             raise MessageError(f"HEADER has unknown flags {fields[1]!r}")
+        if int(fields[1]) & _CRITIC_FLAGS and self.critic_size == 0:
+            raise MessageError("HEADER asks for a critic state, but this run has no critics (baseline is not "
+                               "'critic')")
         header = unpack_header(body, self.rule_size, self.dtype)
         if not bool(th.isfinite(header.theta).all()):
             raise MessageError("HEADER's θ is not finite")
@@ -229,6 +263,19 @@ class Wire:
             bad = int((~th.isfinite(vector)).sum())
             raise MessageError(f"{what} has {bad} non-finite value(s) of {vector.numel()}")
         return vector
+
+    def open_critic(self, message: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
+        """The finite float64 ``(S,)`` critic state of a CRITIC or RESTORE message of iteration k (its layout is
+        checked by :meth:`~sb3_lapg.common.critics.LocalCritics.check_state_vector` where it is used)."""
+        what = "CRITIC" if kind == TAG_CRITIC else "RESTORE"
+        if self.critic_size == 0:
+            raise MessageError(f"a {what} message in a run without critics")
+        message = self._body(message, self.critic_nbytes, what)
+        state = self.auth.open(message, kind, sender, receiver, iteration).clone().view(th.float64)
+        if not bool(th.isfinite(state).all()):
+            bad = int((~th.isfinite(state)).sum())
+            raise MessageError(f"{what} has {bad} non-finite value(s) of {state.numel()}")
+        return state
 
     def open_report(self, message: th.Tensor, sender: int) -> Report:
         """A REPORT whose fields are in range: k an integer ≥ 1, the flag 0 or 1, ``timesteps`` equal to

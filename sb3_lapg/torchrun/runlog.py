@@ -14,7 +14,9 @@ from sb3_lapg.torchrun.transport import Traffic
 TRAFFIC_CSV = "traffic.csv"
 FIELDS = ("iteration", "timesteps", "mean_return", "uploads", "upload_mask", "missed_mask", "bytes_down",
           "messages_down", "bytes_up", "messages_up", "link_delay_s", "wall_s", "cumulative_uploads",
-          "cumulative_bytes_down", "cumulative_bytes_up")
+          "cumulative_bytes_down", "cumulative_bytes_up", "checkpoint_bytes_down", "checkpoint_bytes_up")
+#: columns a row of an older run may lack (read as 0 on resume)
+_LATER_FIELDS = ("checkpoint_bytes_down", "checkpoint_bytes_up")
 
 
 def mask_text(mask: object) -> str:
@@ -44,7 +46,9 @@ class RunLog:
         kept = []
         if start_iteration > 0 and os.path.exists(self.path):
             # a row cut short by the crash has empty fields: it is after the checkpoint anyway
-            complete = [row for row in read_rows(self.path) if all(row.get(f) not in (None, "") for f in FIELDS)]
+            rows = [{**dict.fromkeys(_LATER_FIELDS, "0"), **{k: v for k, v in row.items() if v is not None}}
+                    for row in read_rows(self.path)]
+            complete = [row for row in rows if all(row.get(f) not in (None, "") for f in FIELDS)]
             kept = [row for row in complete if int(row["iteration"]) <= start_iteration]
         last = kept[-1] if kept else None
         self.cumulative_uploads = int(last["cumulative_uploads"]) if last else 0
@@ -70,6 +74,8 @@ class RunLog:
             "messages_up": traffic.messages_up, "link_delay_s": f"{traffic.link_delay_s:.6f}",
             "wall_s": f"{wall_s:.6f}", "cumulative_uploads": self.cumulative_uploads,
             "cumulative_bytes_down": self.cumulative_down, "cumulative_bytes_up": self.cumulative_up,
+            # critic states for a checkpoint or a resume: not gradient traffic, so not in bytes_* (see Traffic)
+            "checkpoint_bytes_down": traffic.checkpoint_bytes_down, "checkpoint_bytes_up": traffic.checkpoint_bytes_up,
         })
         self._file.flush()
         log = self.logger
@@ -80,6 +86,8 @@ class RunLog:
         log.record("dist/total_bytes_up", self.cumulative_up)
         log.record("dist/total_bytes_down", self.cumulative_down)
         log.record("dist/link_delay_s", traffic.link_delay_s)
+        log.record("dist/checkpoint_bytes_up", traffic.checkpoint_bytes_up)
+        log.record("dist/checkpoint_bytes_down", traffic.checkpoint_bytes_down)
         log.record("dist/iteration_time_s", wall_s)
         log.record("dist/missed_learners", int(result.missed.sum()))
         log.record("time/iterations", result.iteration)

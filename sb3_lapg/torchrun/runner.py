@@ -10,6 +10,12 @@ Controller, iteration k (learners it considers *in*):
    A learner whose connection failed is *dead* (gloo cannot reconnect a rank within a process group).
 3. The update of :meth:`Controller.update`, a CSV row, a checkpoint every ``checkpoint_every`` iterations.
 
+With ``baseline="critic"`` every learner owns its critic V_m (:class:`LearnerStep`). A HEADER of an iteration that
+will be checkpointed carries ``FLAG_CHECKPOINT``, and each learner answers with a CRITIC message (its critic state)
+after its REPORT and PAYLOAD; the controller keeps the last one of each learner and writes them into the
+checkpoint. The first HEADER of a resumed run carries ``FLAG_RESTORE`` and a RESTORE message with the learner's
+critic state of the checkpoint. Both are counted as checkpoint traffic, apart from the gradient traffic.
+
 An *out* learner that answers again (a stalled process that resumes, a slow one) is readmitted at the next
 iteration: its late messages are drained and discarded, and its next HEADER carries ``FLAG_RESYNC`` with the
 controller's ∇̂_m(θ̂_m), so its copy equals the controller's again. The controller keeps exactly one receive
@@ -44,13 +50,17 @@ from sb3_lapg.torchrun.config import RunConfig
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller, IterationResult
 from sb3_lapg.torchrun.learner import LearnerStep
 from sb3_lapg.torchrun.protocol import (
+    FLAG_CHECKPOINT,
     FLAG_FORCE_UPLOAD,
+    FLAG_RESTORE,
     FLAG_RESYNC,
     FLAG_STOP,
+    TAG_CRITIC,
     TAG_HEADER,
     TAG_LAGGED,
     TAG_PAYLOAD,
     TAG_REPORT,
+    TAG_RESTORE,
     Header,
     MessageError,
     Report,
@@ -103,6 +113,9 @@ class _Channel:
     report: Report | None = None  # a REPORT whose PAYLOAD is awaited
     asked: int = 0  # k of the last HEADER sent: the only iteration it may report on
     forced: bool = False  # whether that HEADER forced the upload
+    critic_due: bool = False  # whether that HEADER asked for a CRITIC after the REPORT (and PAYLOAD)
+    restore: bool = False  # whether the next HEADER restores the learner's critic (a resumed run)
+    innovation: th.Tensor | None = None  # a PAYLOAD whose CRITIC is awaited
     answered: bool = True  # whether that HEADER was answered (no answer is due before the first HEADER)
     sends: list[Pending] = field(default_factory=list)
 
@@ -126,16 +139,23 @@ class ControllerLoop:
         self.log = log
         self.store = store
         self.wire = Wire(auth or MessageAuth(None), controller.n_params, controller.rule_size,
-                         controller.theta_dtype, config.n_steps)
+                         controller.theta_dtype, config.n_steps, controller.critic_size)
         self.events: queue.Queue[int] = queue.Queue()
         fresh = controller.iterations_done == 0  # both sides start from ∇̂_m(θ̂_m) = 0
-        self.channels = [_Channel(rank=m + 1, synced=fresh) for m in range(config.n_learners)]
+        # a resumed run's learners are new processes: they get the checkpoint's critics (where one was collected)
+        self.channels = [_Channel(rank=m + 1, synced=fresh, restore=not fresh and controller.critic(m) is not None)
+                         for m in range(config.n_learners)]
         for m in range(config.n_learners):
             self._post(m, "report")
 
     # ---- receiving
     def _post(self, m: int, kind: str) -> None:
         ch = self.channels[m]
+        if kind == "critic":
+            ch.expect = kind
+            ch.pending = self.transport.recv(receive_buffer(self.wire.critic_nbytes), ch.rank, TAG_CRITIC,
+                                             notify=self.events, token=m, checkpoint=True)
+            return
         if kind == "report":
             nbytes, tag = self.wire.report_nbytes, TAG_REPORT
         else:
@@ -144,8 +164,9 @@ class ControllerLoop:
         ch.pending = self.transport.recv(receive_buffer(nbytes), ch.rank, tag, notify=self.events, token=m)
 
     def _handle(self, m: int, k: int, waiting: set[int], reports: dict[int, Report],
-                innovations: dict[int, th.Tensor]) -> None:
-        """Consume learner m's finished receive and post the next one."""
+                innovations: dict[int, th.Tensor], critics: dict[int, th.Tensor]) -> None:
+        """Consume learner m's finished receive and post the next one: REPORT, then PAYLOAD if it uploads, then
+        CRITIC if the HEADER asked for it; the answer counts once its last message arrived."""
         ch = self.channels[m]
         if ch.state == "dead" or ch.pending is None or not ch.pending.done.is_set():
             return
@@ -157,29 +178,37 @@ class ControllerLoop:
             _say(f"learner {m} (rank {ch.rank}) is gone ({error}); from iteration {k} on the controller uses its "
                  "last uploaded gradient")
             return
-        kind = ch.expect.upper()
+        kind, critic = ch.expect.upper(), None
         try:
             if ch.expect == "report":
-                report, innovation = self.wire.open_report(data, ch.rank), None
+                report = self.wire.open_report(data, ch.rank)
                 _check_answer(ch, report)
-            elif ch.report is None:  # cannot happen: a PAYLOAD receive is posted only after an uploading REPORT
-                raise MessageError("a PAYLOAD without its REPORT")
+                ch.report = report
+            elif ch.report is None:  # cannot happen: these receives are posted only after a valid REPORT
+                raise MessageError(f"a {kind} without its REPORT")
+            elif ch.expect == "payload":
+                ch.innovation = self.wire.open_vector(data, TAG_PAYLOAD, ch.rank, 0, ch.report.iteration)
             else:
-                report = ch.report
-                innovation = self.wire.open_vector(data, TAG_PAYLOAD, ch.rank, 0, report.iteration)
+                critic = self.wire.open_critic(data, TAG_CRITIC, ch.rank, 0, ch.report.iteration)
+                self.ctrl.check_critic(critic)
         except (AuthError, MessageError) as error:
             self._refuse(m, k, waiting, kind, error)
             return
-        if innovation is None and report.uploaded:
-            ch.report = report
+        report, innovation = ch.report, ch.innovation
+        if ch.expect == "report" and report.uploaded:
             self._post(m, "payload")
             return
-        ch.report, ch.answered = None, True
+        if ch.expect != "critic" and ch.critic_due:
+            self._post(m, "critic")
+            return
+        ch.report, ch.innovation, ch.answered = None, None, True
         self._post(m, "report")
         if m in waiting:  # it was asked k (see _check_answer)
             reports[m] = report
             if innovation is not None:
                 innovations[m] = innovation
+            if critic is not None:
+                critics[m] = critic
             waiting.discard(m)
         elif ch.state == "out":  # a late answer: the learner is back; it resyncs with its next HEADER
             ch.state = "in"
@@ -189,24 +218,28 @@ class ControllerLoop:
     def _refuse(self, m: int, k: int, waiting: set[int], kind: str, error: Exception) -> None:
         """Learner m sent an invalid message: nothing of it is used and m is refused for the rest of the run."""
         ch = self.channels[m]
-        ch.state, ch.pending, ch.report = "refused", None, None
+        ch.state, ch.pending, ch.report, ch.innovation = "refused", None, None, None
         waiting.discard(m)
         _say(f"learner {m} (rank {ch.rank}) sent an invalid {kind} at iteration {k}: {error}; it is refused for "
              "the rest of the run, and the controller keeps its last valid uploaded gradient")
 
-    def _drain(self, k: int, waiting: set[int], reports: dict[int, Report], innovations: dict[int, th.Tensor]) -> None:
+    def _drain(self, k: int, waiting: set[int], reports: dict[int, Report], innovations: dict[int, th.Tensor],
+               critics: dict[int, th.Tensor]) -> None:
         while True:
             try:
                 m = self.events.get_nowait()
             except queue.Empty:
                 return
-            self._handle(m, k, waiting, reports, innovations)
+            self._handle(m, k, waiting, reports, innovations, critics)
 
     # ---- sending
     def _send(self, m: int, tensor: th.Tensor, tag: int) -> None:
         ch = self.channels[m]
         ch.sends = [p for p in ch.sends if not p.done.is_set()]
-        ch.sends.append(self.transport.send(tensor, ch.rank, tag))
+        if tag == TAG_RESTORE:  # only then the keyword: a transport of a run without critics needs none
+            ch.sends.append(self.transport.send(tensor, ch.rank, tag, checkpoint=True))
+        else:
+            ch.sends.append(self.transport.send(tensor, ch.rank, tag))
 
     def _broadcast(self, header: Header) -> set[int]:
         """HEADER (+ LAGGED) to every *in* learner; the learners now expected to answer."""
@@ -215,12 +248,16 @@ class ControllerLoop:
         for m, ch in enumerate(self.channels):
             if ch.state != "in":
                 continue
-            if ch.synced:
-                self._send(m, self.wire.seal_header(header, ch.rank), TAG_HEADER)
-            else:
-                self._send(m, self.wire.seal_header(header.with_flags(FLAG_RESYNC), ch.rank), TAG_HEADER)
+            restore = self.ctrl.critic(m) if ch.restore else None
+            flags = (0 if ch.synced else FLAG_RESYNC) | (0 if restore is None else FLAG_RESTORE)
+            self._send(m, self.wire.seal_header(header.with_flags(flags), ch.rank), TAG_HEADER)
+            if not ch.synced:
                 self._send(m, self.wire.seal_vector(self.ctrl.lagged(m), TAG_LAGGED, 0, ch.rank, k), TAG_LAGGED)
                 ch.synced = True
+            if restore is not None:
+                self._send(m, self.wire.seal_critic(restore, TAG_RESTORE, 0, ch.rank, k), TAG_RESTORE)
+            ch.restore = False
+            ch.critic_due = bool(header.flags & FLAG_CHECKPOINT)
             # an upload is forced at k = 1 and, with a staleness bound, for a learner silent for D̄ iterations
             forced = bool(header.flags & FLAG_FORCE_UPLOAD) or bool(self.ctrl.model.rule.forced(np.array([m]))[0])
             ch.asked, ch.answered, ch.forced = k, False, forced
@@ -234,7 +271,8 @@ class ControllerLoop:
         k = header.iteration
         reports: dict[int, Report] = {}
         innovations: dict[int, th.Tensor] = {}
-        self._drain(k, set(), reports, innovations)  # readmit learners that answered late
+        critics: dict[int, th.Tensor] = {}
+        self._drain(k, set(), reports, innovations, critics)  # readmit learners that answered late
         waiting = self._broadcast(header)
         sent_delay = self.transport.traffic.link_delay_s
         deadline = time.monotonic() + self.config.learner_timeout_s
@@ -247,13 +285,13 @@ class ControllerLoop:
                 m = self.events.get(timeout=remaining)
             except queue.Empty:
                 break
-            self._handle(m, k, waiting, reports, innovations)
+            self._handle(m, k, waiting, reports, innovations, critics)
         for m in sorted(waiting):
             ch = self.channels[m]
             ch.state, ch.synced = "out", False
             _say(f"learner {m} (rank {ch.rank}) did not answer iteration {k} within --learner-timeout-s "
                  f"{self.config.learner_timeout_s:g}; using its last uploaded gradient")
-        return Exchange(reports, innovations, self.transport.traffic.minus(before))
+        return Exchange(reports, innovations, self.transport.traffic.minus(before), critics)
 
     def iteration(self) -> IterationResult:
         return controller_iteration(self.ctrl, self.log, self.config, self.exchange)
@@ -302,23 +340,30 @@ def _check_answer(ch: _Channel, report: Report) -> None:
 
 @dataclass
 class Exchange:
-    """What the learners sent at one iteration: reports, the innovations of those in M^k, and the traffic."""
+    """What the learners sent at one iteration: reports, the innovations of those in M^k, the traffic, and the
+    critic states of a checkpointed iteration (``FLAG_CHECKPOINT``)."""
 
     reports: dict[int, Report]
     innovations: dict[int, th.Tensor]
     traffic: Traffic
+    critics: dict[int, th.Tensor] = field(default_factory=dict)
 
 
 def controller_iteration(ctrl: Controller, log: RunLog, config: RunConfig,
-                         exchange: Callable[[Header], Exchange]) -> IterationResult:
+                         exchange: Callable[[Header], Exchange], checkpoint: bool = False) -> IterationResult:
     """One iteration at the controller, whatever carries the messages: HEADER out and answers in (``exchange``),
-    the update (:meth:`Controller.update`), a CSV row, and a checkpoint every ``checkpoint_every`` iterations."""
+    the update (:meth:`Controller.update`), a CSV row, and a checkpoint every ``checkpoint_every`` iterations (and
+    after this one when ``checkpoint``). The HEADER already says whether the iteration is checkpointed, so that
+    the learners send their critics with their answers."""
     start = time.monotonic()
-    header = ctrl.header()
+    save = checkpoint or ctrl.checkpoint_due(ctrl.iterations_done + 1)
+    header = ctrl.header(checkpoint=save)
     answers = exchange(header)
     result = ctrl.update(header, answers.reports, answers.innovations)
+    for learner, state in answers.critics.items():  # a learner that missed this one keeps its previous state
+        ctrl.store_critic(learner, state)
     log.write(result, ctrl.model.num_timesteps, answers.traffic, time.monotonic() - start)
-    if ctrl.done or ctrl.iterations_done % config.checkpoint_every == 0:
+    if save:
         ctrl.save(config.logdir)
     return result
 
@@ -353,7 +398,8 @@ class LearnerLoop:
         self.store = store
         self.rank = step.learner + 1
         self.dtype = next(step.model.policy.parameters()).dtype
-        self.wire = Wire(auth or MessageAuth(None), step.n_params, rule_size, self.dtype, config.n_steps)
+        self.wire = Wire(auth or MessageAuth(None), step.n_params, rule_size, self.dtype, config.n_steps,
+                         step.critic_size)
         self.sends: list[Pending] = []
 
     def _controller_finished(self) -> bool:
@@ -411,6 +457,18 @@ class LearnerLoop:
                 k = header.iteration
                 lagged = self._open(lambda raw=raw, k=k: wire.open_vector(raw, TAG_LAGGED, 0, self.rank, k), "LAGGED")
                 self.step.resync(lagged)
+            if header.flags & FLAG_RESTORE:
+                restore_pending = self.transport.recv(receive_buffer(wire.critic_nbytes), 0, TAG_RESTORE,
+                                                      checkpoint=True)
+                raw = self._await(restore_pending, "RESTORE")
+                k = header.iteration
+                state = self._open(lambda raw=raw, k=k: wire.open_critic(raw, TAG_RESTORE, 0, self.rank, k),
+                                   "RESTORE")
+                try:
+                    self.step.restore_critic(state)
+                except ValueError as error:
+                    raise LearnerExit(1, f"learner {m}: refused a malformed RESTORE from the controller ({error}); "
+                                         "exiting") from None
             # post the next receive before the rollout, so the controller's next HEADER is taken at once
             pending = self._post_header()
             report, innovation = self.step.step(header)
@@ -422,6 +480,10 @@ class LearnerLoop:
             if innovation is not None:
                 self.sends.append(self.transport.send(
                     wire.seal_vector(innovation, TAG_PAYLOAD, self.rank, 0, header.iteration), 0, TAG_PAYLOAD))
+            if header.flags & FLAG_CHECKPOINT:  # the critic after iteration k, for the controller's checkpoint
+                self.sends.append(self.transport.send(
+                    wire.seal_critic(self.step.critic_state(), TAG_CRITIC, self.rank, 0, header.iteration), 0,
+                    TAG_CRITIC, checkpoint=True))
 
 
 # --------------------------------------------------------------------------------------------- simulation
@@ -471,17 +533,19 @@ class SimulatedLinks:
     def __init__(self, ctrl: Controller, learners: list[LearnerStep], link: LinkModel,
                  drop: dict[int, set[int]] | None, auth: MessageAuth | None = None) -> None:
         self.ctrl, self.learners, self.link, self.drop = ctrl, learners, link, drop or {}
-        self.synced = [ctrl.iterations_done == 0] * len(learners)
+        fresh = ctrl.iterations_done == 0
+        self.synced = [fresh] * len(learners)
+        self.restore = [not fresh and ctrl.critic(m) is not None for m in range(len(learners))]
         self.traffic: list[Traffic] = []
         self.wire = Wire(auth or MessageAuth(None), ctrl.n_params, ctrl.rule_size, ctrl.theta_dtype,
-                         ctrl.config.n_steps)
+                         ctrl.config.n_steps, ctrl.critic_size)
 
     def __call__(self, header: Header) -> Exchange:
         traffic, link, wire, k = Traffic(), self.link, self.wire, header.iteration
-        reports, innovations = {}, {}
+        reports, innovations, critics = {}, {}, {}
 
-        def carry(direction: str, message: th.Tensor) -> th.Tensor:
-            traffic.add(direction, message.numel(), link.delay(message.numel()))
+        def carry(direction: str, message: th.Tensor, checkpoint: bool = False) -> th.Tensor:
+            traffic.add(direction, message.numel(), link.delay(message.numel()), checkpoint)
             return message
 
         for m, learner in enumerate(self.learners):
@@ -489,19 +553,27 @@ class SimulatedLinks:
             if m in self.drop.get(k, set()):
                 self.synced[m] = False
                 continue
-            sealed = carry("down", wire.seal_header(header if self.synced[m] else header.with_flags(FLAG_RESYNC),
-                                                    rank))
+            restore = self.ctrl.critic(m) if self.restore[m] else None
+            flags = (0 if self.synced[m] else FLAG_RESYNC) | (0 if restore is None else FLAG_RESTORE)
+            opened = wire.open_header(carry("down", wire.seal_header(header.with_flags(flags), rank)), rank)
             if not self.synced[m]:
                 lagged = carry("down", wire.seal_vector(self.ctrl.lagged(m), TAG_LAGGED, 0, rank, k))
                 learner.resync(wire.open_vector(lagged, TAG_LAGGED, 0, rank, k))
                 self.synced[m] = True
-            report, innovation = learner.step(wire.open_header(sealed, rank))
+            if restore is not None:
+                message = carry("down", wire.seal_critic(restore, TAG_RESTORE, 0, rank, k), checkpoint=True)
+                learner.restore_critic(wire.open_critic(message, TAG_RESTORE, 0, rank, k))
+            self.restore[m] = False
+            report, innovation = learner.step(opened)
             reports[m] = wire.open_report(carry("up", wire.seal_report(report, rank)), rank)
             if innovation is not None:
                 payload = carry("up", wire.seal_vector(innovation, TAG_PAYLOAD, rank, 0, k))
                 innovations[m] = wire.open_vector(payload, TAG_PAYLOAD, rank, 0, k)
+            if opened.flags & FLAG_CHECKPOINT:
+                message = carry("up", wire.seal_critic(learner.critic_state(), TAG_CRITIC, rank, 0, k), checkpoint=True)
+                critics[m] = wire.open_critic(message, TAG_CRITIC, rank, 0, k)
         self.traffic.append(traffic)
-        return Exchange(reports, innovations, traffic)
+        return Exchange(reports, innovations, traffic, critics)
 
 
 def _simulate(config: RunConfig, record: bool, stop_after: int | None,
@@ -515,9 +587,8 @@ def _simulate(config: RunConfig, record: bool, stop_after: int | None,
     results = []
     try:
         while not ctrl.done and (stop_after is None or ctrl.iterations_done < stop_after):
-            results.append(controller_iteration(ctrl, log, config, links))
-            if stop_after is not None and ctrl.iterations_done == stop_after:
-                ctrl.save(config.logdir)
+            last = stop_after is not None and ctrl.iterations_done + 1 == stop_after
+            results.append(controller_iteration(ctrl, log, config, links, checkpoint=last))
     finally:
         log.close()
     return SimulationResult(ctrl, learners, results, links.traffic)

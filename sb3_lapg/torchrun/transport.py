@@ -14,7 +14,7 @@ import math
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import torch as th
@@ -51,30 +51,34 @@ class LinkModel:
 
 @dataclass
 class Traffic:
-    """Bytes and messages in each direction (down: controller → learners, up: learners → controller)."""
+    """Bytes and messages in each direction (down: controller → learners, up: learners → controller).
+
+    ``bytes_*`` and ``messages_*`` are the protocol's per-iteration traffic (θ, reports, gradients); the critic
+    states that travel for a checkpoint or a resume are counted apart, in ``checkpoint_*``: they are no gradient
+    traffic. ``link_delay_s`` is the link model's delay of both.
+    """
 
     bytes_down: int = 0
     messages_down: int = 0
     bytes_up: int = 0
     messages_up: int = 0
     link_delay_s: float = 0.0
+    checkpoint_bytes_down: int = 0
+    checkpoint_messages_down: int = 0
+    checkpoint_bytes_up: int = 0
+    checkpoint_messages_up: int = 0
 
-    def add(self, direction: str, nbytes: int, delay: float = 0.0) -> None:
-        if direction == "down":
-            self.bytes_down += nbytes
-            self.messages_down += 1
-        else:
-            self.bytes_up += nbytes
-            self.messages_up += 1
+    def add(self, direction: str, nbytes: int, delay: float = 0.0, checkpoint: bool = False) -> None:
+        prefix = "checkpoint_" if checkpoint else ""
+        setattr(self, f"{prefix}bytes_{direction}", getattr(self, f"{prefix}bytes_{direction}") + nbytes)
+        setattr(self, f"{prefix}messages_{direction}", getattr(self, f"{prefix}messages_{direction}") + 1)
         self.link_delay_s += delay
 
     def minus(self, other: Traffic) -> Traffic:
-        return Traffic(self.bytes_down - other.bytes_down, self.messages_down - other.messages_down,
-                       self.bytes_up - other.bytes_up, self.messages_up - other.messages_up,
-                       self.link_delay_s - other.link_delay_s)
+        return Traffic(**{f.name: getattr(self, f.name) - getattr(other, f.name) for f in fields(Traffic)})
 
     def copy(self) -> Traffic:
-        return Traffic(self.bytes_down, self.messages_down, self.bytes_up, self.messages_up, self.link_delay_s)
+        return Traffic(**{f.name: getattr(self, f.name) for f in fields(Traffic)})
 
 
 @dataclass
@@ -84,11 +88,13 @@ class Pending:
     :param peer: the other rank.
     :param tag: the message tag.
     :param tensor: the buffer (kept alive until the operation is over).
+    :param checkpoint: counted as checkpoint traffic (a critic state), not as the protocol's.
     """
 
     peer: int
     tag: int
     tensor: th.Tensor
+    checkpoint: bool = False
     done: threading.Event = field(default_factory=threading.Event)
     error: BaseException | None = None
 
@@ -116,16 +122,17 @@ class CountingTransport:
         self._send_direction = "down" if rank == 0 else "up"
         self._recv_direction = "up" if rank == 0 else "down"
 
-    def _charge(self, direction: str, nbytes: int) -> None:
+    def _charge(self, direction: str, nbytes: int, checkpoint: bool) -> None:
         delay = self.link.delay(nbytes) if self.link is not None else 0.0
         if delay > 0:
             time.sleep(delay)
-        self.traffic.add(direction, nbytes, delay)
+        self.traffic.add(direction, nbytes, delay, checkpoint)
 
-    def send(self, tensor: th.Tensor, dst: int, tag: int) -> Pending:
+    def send(self, tensor: th.Tensor, dst: int, tag: int, checkpoint: bool = False) -> Pending:
+        """Post a send of ``tensor``; ``checkpoint``: count it as checkpoint traffic."""
         tensor = tensor.detach().cpu().contiguous()
-        self._charge(self._send_direction, tensor.numel() * tensor.element_size())
-        pending = Pending(dst, tag, tensor)
+        self._charge(self._send_direction, tensor.numel() * tensor.element_size(), checkpoint)
+        pending = Pending(dst, tag, tensor, checkpoint)
         try:
             work = dist.isend(tensor, dst=dst, tag=tag)
         except RuntimeError as error:  # the pair is already closed
@@ -136,9 +143,10 @@ class CountingTransport:
         return pending
 
     def recv(self, tensor: th.Tensor, src: int, tag: int, notify: queue.Queue[Any] | None = None,
-             token: Any = None) -> Pending:
-        """Post a receive into ``tensor``; on completion ``token`` (default: the pending op) goes to ``notify``."""
-        pending = Pending(src, tag, tensor)
+             token: Any = None, checkpoint: bool = False) -> Pending:
+        """Post a receive into ``tensor``; on completion ``token`` (default: the pending op) goes to ``notify``;
+        ``checkpoint``: count it as checkpoint traffic."""
+        pending = Pending(src, tag, tensor, checkpoint)
         callback = None if notify is None else (lambda: notify.put(pending if token is None else token))
         try:
             work = dist.irecv(tensor, src=src, tag=tag)
@@ -156,7 +164,8 @@ class CountingTransport:
         operation failed."""
         if pending.error is not None:
             raise PeerLost(_first_line(pending.error))
-        self._charge(self._recv_direction, pending.tensor.numel() * pending.tensor.element_size())
+        self._charge(self._recv_direction, pending.tensor.numel() * pending.tensor.element_size(),
+                     pending.checkpoint)
         return pending.tensor
 
 
