@@ -163,13 +163,18 @@ def test_learners_exit_when_the_controller_dies(tmp_path: Path, jobs: list[Local
         assert "lost the controller (rank 0)" in job.output(rank), job.output(rank)
 
 
-def test_torchrun_restart_resumes_from_checkpoint(tmp_path: Path) -> None:
+@pytest.mark.parametrize("critics", [False, True], ids=["actor_only", "critics"])
+def test_torchrun_restart_resumes_from_checkpoint(tmp_path: Path, critics: bool) -> None:
     """torchrun stops all workers when a learner dies; with --max-restarts it restarts them, the controller resumes
-    from its checkpoint and the learners resync: the run ends exactly where an uninterrupted one ends."""
+    from its checkpoint and the learners resync: the run ends exactly where an uninterrupted one ends. With local
+    critics, every restarted learner gets back its critic of the last checkpoint (RESTORE), so the critics end
+    bit-identical too."""
     iterations = 8
     logdir = tmp_path / "run"
+    critic_hp = ["baseline=critic", 'critic_kwargs={"net_arch": [16], "n_epochs": 3}'] if critics else []
+    params = ["-params", *(item.replace("=", ":", 1) for item in critic_hp)] if critics else []
     agent = torchrun_agent(logdir, tmp_path, iterations, "--link-latency-ms", "40", "--checkpoint-every", "2",
-                           launcher=("--max-restarts", "1"))
+                           *params, launcher=("--max-restarts", "1"))
     try:
         wait_for_rows(logdir, 3, [agent])
         found = worker(agent.pid, 2)
@@ -187,12 +192,19 @@ def test_torchrun_restart_resumes_from_checkpoint(tmp_path: Path) -> None:
     assert [int(r["iteration"]) for r in rows] == list(range(1, iterations + 1))
     straight = simulate(build_config(algo="lapg", env_id="CartPole-v1", n_learners=M,
                                      n_timesteps=M * N_STEPS * iterations, seed=5, conf_file=None, config_name=None,
-                                     hp=HP, logdir=str(tmp_path / "sim")))
+                                     hp=[*HP, *critic_hp], logdir=str(tmp_path / "sim")))
     expected = ["".join(str(int(x)) for x in u) for u in straight.controller.ledger.uploads]
     assert [r["upload_mask"] for r in rows] == expected
     model = LAPG.load(str(logdir / CHECKPOINT), env=make_vec_env("CartPole-v1", n_envs=M))
     assert th.equal(model.parameter_vector(), straight.controller.model.parameter_vector())
     assert np.array_equal(model.communication.uploads, straight.controller.ledger.uploads)
+    if critics:
+        assert th.equal(model.learner_critic_states, straight.controller.model.learner_critic_states)
+        resumed = next(p.name for p in logdir.iterdir() if p.name.startswith("sb3_resumed_at_"))
+        resumed_at = int(resumed.rsplit("_", 1)[1])
+        # the first iteration after the resume carried one RESTORE per learner
+        assert int(rows[resumed_at]["checkpoint_bytes_down"]) > 0
+        assert all(int(r["checkpoint_bytes_down"]) == 0 for i, r in enumerate(rows) if i != resumed_at)
 
 
 def test_learner_stalled_at_the_end_does_not_fail_the_torchrun_job(tmp_path: Path) -> None:

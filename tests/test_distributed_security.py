@@ -111,16 +111,17 @@ class MemoryTransport:
         self.network, self.rank, self.traffic = network, rank, Traffic()
         self.sent, self.received = ("down", "up") if rank == 0 else ("up", "down")
 
-    def send(self, tensor: th.Tensor, dst: int, tag: int) -> Pending:
+    def send(self, tensor: th.Tensor, dst: int, tag: int, checkpoint: bool = False) -> Pending:
         message = tensor.detach().cpu().contiguous().view(-1).view(th.uint8).clone()
-        self.traffic.add(self.sent, message.numel())
-        pending = Pending(dst, tag, message)
+        self.traffic.add(self.sent, message.numel(), checkpoint=checkpoint)
+        pending = Pending(dst, tag, message, checkpoint)
         pending.done.set()
         self.network.deliver(self.rank, dst, tag, message)
         return pending
 
-    def recv(self, tensor: th.Tensor, src: int, tag: int, notify: Any = None, token: Any = None) -> Pending:
-        pending = Pending(src, tag, tensor)
+    def recv(self, tensor: th.Tensor, src: int, tag: int, notify: Any = None, token: Any = None,
+             checkpoint: bool = False) -> Pending:
+        pending = Pending(src, tag, tensor, checkpoint)
         callback = None if notify is None else (lambda: notify.put(pending if token is None else token))
         self.network.post(src, self.rank, tag, pending, callback)
         return pending
@@ -128,7 +129,8 @@ class MemoryTransport:
     def complete(self, pending: Pending) -> th.Tensor:
         if pending.error is not None:
             raise PeerLost(str(pending.error))
-        self.traffic.add(self.received, pending.tensor.numel() * pending.tensor.element_size())
+        self.traffic.add(self.received, pending.tensor.numel() * pending.tensor.element_size(),
+                         checkpoint=pending.checkpoint)
         return pending.tensor
 
 
