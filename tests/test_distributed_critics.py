@@ -45,8 +45,9 @@ ITERATIONS = 6
 EVERY = 2
 BASE_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
 CRITIC_HP = [*BASE_HP, "baseline=critic", 'critic_kwargs={"net_arch": [16], "n_epochs": 3}']
-# a critic of [16]: 4·16 + 16 + 16 + 1 = 97 parameters, 2 tensors per layer: S = 3 · 97 + 4
-CRITIC_SIZE = 3 * 97 + 4
+# a critic of [16] on CartPole's 4 inputs and the time feature: 5·16 + 16 + 16 + 1 = 113 parameters, 2 tensors per
+# layer, and the target scale: S = 3 · 113 + 4 + 1
+CRITIC_SIZE = 3 * 113 + 4 + 1
 
 
 def config_for(logdir: Path, hp: list[str] | None = None, **options: Any):
@@ -112,7 +113,7 @@ def test_simulated_resume_with_critics_equals_uninterrupted_run(tmp_path: Path) 
         assert th.equal(resumed.learners[m].critic_state(), state)
         # the final checkpoint holds the learners' final critics, exactly
         assert th.equal(ours.learner_critic_states[m], state) and th.equal(theirs.learner_critic_states[m], state)
-        assert state[-1] == 3 * ITERATIONS  # n_epochs Adam steps per iteration: every fit happened once
+        assert state[-2] == 3 * ITERATIONS  # n_epochs Adam steps per iteration: every fit happened once
     assert th.equal(checkpoint_of(tmp_path / "resumed").learner_critic_states, theirs.learner_critic_states)
     # the critics moved: the comparison is not between untouched initialisations
     fresh = LearnerStep(config_for(tmp_path / "fresh"), 0).critic_state()
@@ -136,8 +137,9 @@ def test_critic_state_is_never_gradient_traffic(tmp_path: Path) -> None:
     """bytes_up/bytes_down are the protocol's (HEADERs, REPORTs, δ∇ of the uploads) with or without critics; the
     critic states are the checkpoint columns only, M · 8 · S at each checkpointed iteration; the ledger counts
     uploads of δ∇ only."""
-    runs = {"critic": simulate(config_for(tmp_path / "critic")),
-            "plain": simulate(config_for(tmp_path / "plain", hp=[*BASE_HP, "baseline=true"]))}
+    lazier = ["xi=30" if h == "xi=1" else h for h in CRITIC_HP]  # a threshold some innovations stay under
+    runs = {"critic": simulate(config_for(tmp_path / "critic", hp=lazier)),
+            "plain": simulate(config_for(tmp_path / "plain", hp=[*lazier[:len(BASE_HP)], "baseline=true"]))}
     for name, sim in runs.items():
         ctrl = sim.controller
         p, rows = ctrl.n_params, read_rows(tmp_path / name / "traffic.csv")
@@ -182,13 +184,17 @@ def test_malformed_critic_messages_are_refused(tmp_path: Path) -> None:
     good = LearnerStep(config_for(tmp_path / "critic"), 0).critic_state()
     ctrl.check_critic(good)
     negative = good.clone()
-    negative[2 * 97] = -1.0  # a second moment
+    negative[2 * 113] = -1.0  # a second moment
     with pytest.raises(MessageError, match="invalid critic state: .*negative second moments"):
         ctrl.check_critic(negative)
     fractional = good.clone()
-    fractional[-1] = 0.5
+    fractional[-2] = 0.5  # the last step count (the target scale comes after it)
     with pytest.raises(MessageError, match="invalid critic state: .*step counts"):
         ctrl.store_critic(0, fractional)
+    negative_scale = good.clone()
+    negative_scale[-1] = -2.0
+    with pytest.raises(MessageError, match="invalid critic state: .*target scale"):
+        ctrl.store_critic(0, negative_scale)
     assert ctrl.critic(0) is None  # nothing was stored
 
 
@@ -266,7 +272,7 @@ def test_controller_refuses_a_non_finite_critic(tmp_path: Path, capfd: pytest.Ca
     assert th.equal(saved.learner_critic_states, reference.controller.model.learner_critic_states)
     assert bool(th.isfinite(saved.learner_critic_states).all())
     assert th.equal(saved.learner_critic_states[0], steps[0].critic_state())
-    assert saved.learner_critic_states[1][-1] == 3 * 2  # the state it sent at iteration 2
+    assert saved.learner_critic_states[1][-2] == 3 * 2  # the state it sent at iteration 2
 
 
 def test_loops_with_critics_resume_exactly(tmp_path: Path) -> None:

@@ -148,9 +148,9 @@ class LocalCritics(nn.Module):
 
     @property
     def member_state_size(self) -> int:
-        """S, the length of one learner's :meth:`state_vector`: 3 · (its parameters) + (parameter tensors)."""
+        """S, the length of one learner's :meth:`state_vector`: 3 · (its parameters) + (parameter tensors) + 1."""
         sizes = self._member_sizes()
-        return 3 * sum(sizes) + len(sizes)
+        return 3 * sum(sizes) + len(sizes) + 1
 
     def state_vector(self, member: int = 0) -> th.Tensor:
         """Learner ``member``'s V_m and its Adam state as a float64 ``(S,)`` CPU vector (a copy)."""
@@ -162,7 +162,8 @@ class LocalCritics(nn.Module):
                                (exp_avg_sqs, state["exp_avg_sq"][member] if state else zeros)):
                 out.append(value.detach().reshape(-1).to("cpu", th.float64))
             steps.append(float(state["step"]) if state else 0.0)
-        return th.cat([*values, *exp_avgs, *exp_avg_sqs, th.tensor(steps, dtype=th.float64)])
+        scale = self.scale[member].detach().reshape(1).to("cpu", th.float64)  # the target scale, last
+        return th.cat([*values, *exp_avgs, *exp_avg_sqs, th.tensor(steps, dtype=th.float64), scale])
 
     def check_state_vector(self, vector: th.Tensor) -> None:
         """Raise ``ValueError`` unless ``vector`` can be one learner's :meth:`state_vector`: float64 ``(S,)``, finite,
@@ -177,7 +178,9 @@ class LocalCritics(nn.Module):
         n = sum(self._member_sizes())
         if bool((vector[2 * n: 3 * n] < 0).any()):
             raise ValueError("the critic state has negative second moments (Adam's exp_avg_sq)")
-        steps = vector[3 * n:]
+        steps, scale = vector[3 * n: -1], vector[-1]
+        if bool(scale < 0):
+            raise ValueError(f"the critic state's target scale {float(scale)} is negative")
         if not bool(((steps == steps.round()) & (steps >= 0) & (steps <= 2.0**53)).all()):
             raise ValueError(f"the critic state's step counts {steps.tolist()} are not integers in [0, 2**53]")
 
@@ -201,3 +204,4 @@ class LocalCritics(nn.Module):
                 state["exp_avg_sq"][member].copy_(exp_avg_sq)
                 # one count per stacked tensor: with several members, every member shares it (they fit together)
                 state["step"] = th.tensor(float(vector[3 * n + i]), dtype=state["step"].dtype)
+            self.scale[member] = vector[-1].to(self.scale.device, self.scale.dtype)
