@@ -48,9 +48,9 @@ def makers(n_agents: int, n_copies: int) -> dict[str, Callable[[], BaseAlgorithm
     return {
         "A2C shared": lambda: A2C("MlpPolicy", env(), n_steps=N_STEPS, seed=0, policy_kwargs=NET),
         "MultiAgentPolicy": lambda: LAPG("MultiAgentPolicy", env(), n_steps=N_STEPS, learning_rate=1e-3, seed=0,
-                                         policy_kwargs=NET),
+                                         baseline=False, policy_kwargs=NET),
         "share_parameters": lambda: LAPG("MultiAgentPolicy", env(), n_steps=N_STEPS, learning_rate=1e-3, seed=0,
-                                         policy_kwargs=dict(share_parameters=True, **NET)),
+                                         baseline=False, policy_kwargs=dict(share_parameters=True, **NET)),
     }
 
 

@@ -42,15 +42,16 @@ def main() -> None:
     th.set_num_threads(args.torch_threads)
     total = 20_000 if args.quick else 100_000
     common = dict(n_steps=args.n_steps, seed=0, policy_kwargs=dict(net_arch=[64, 64]))
+    ours = dict(common, baseline=False)  # the actor alone (bench_critic_cost.py measures the critics' share)
 
     def env():
         return make_vec_env("CartPole-v1", n_envs=args.n_envs, seed=0)
 
     makers = {
         "A2C": lambda: A2C("MlpPolicy", env(), **common),
-        "DistPG": lambda: DistPG("MlpPolicy", env(), learning_rate=1e-3, **common),
-        "LAPG": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, **common),
-        "LAPG sigma2=batch": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, sigma2="batch", **common),
+        "DistPG": lambda: DistPG("MlpPolicy", env(), learning_rate=1e-3, **ours),
+        "LAPG": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, **ours),
+        "LAPG sigma2=batch": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, sigma2="batch", **ours),
     }
     best = {name: 0.0 for name in makers}
     for _ in range(1 if args.quick else args.repeats):
@@ -87,9 +88,10 @@ def multi_agent(args: argparse.Namespace, total: int) -> None:
         makers = {
             "A2C, shared MlpPolicy, our env": lambda ours=ours: A2C("MlpPolicy", ours(), **common),
             "LAPG MultiAgentPolicy, our env": lambda ours=ours: LAPG("MultiAgentPolicy", ours(), learning_rate=1e-3,
-                                                                     **common),
+                                                                     baseline=False, **common),
             "LAPG MultiAgentPolicy, mpe2 env": lambda theirs=theirs: LAPG("MultiAgentPolicy", theirs(),
-                                                                          learning_rate=1e-3, **common),
+                                                                          learning_rate=1e-3, baseline=False,
+                                                                          **common),
         }
         best = {name: 0.0 for name in makers}
         for _ in range(1 if args.quick else args.repeats):

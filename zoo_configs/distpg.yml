@@ -15,7 +15,7 @@ coopnav-parallel-M2:
   n_envs: 2                       # M = 2 learners
   n_timesteps: 120000             # K = 300 iterations
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20}
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
@@ -34,7 +34,7 @@ coopnav-parallel-M5:
   n_envs: 5                       # M = 5 learners
   n_timesteps: 250000             # K = 250 iterations
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20}   # paper: N: 5
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
@@ -51,7 +51,7 @@ coopnav-parallel-M5-N5:
   n_envs: 5
   n_timesteps: 300000             # K = 300 iterations
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 5, reward: lapg, max_cycles: 20}
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
@@ -70,7 +70,7 @@ coopnav-multiagent-M2:
   n_envs: 1
   n_timesteps: 64000              # K = 160 iterations (M = 2 agent sub-envs)
   policy: MultiAgentPolicy
-  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.2]}
   vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
   learning_rate: 0.003
@@ -86,7 +86,7 @@ coopnav-multiagent-M5:
   n_envs: 8                       # world copies (paper: 1)
   n_timesteps: 1200000            # K = 150 iterations (8 copies x 5 agent sub-envs x 200 steps)
   policy: MultiAgentPolicy
-  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
   vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
   learning_rate: 0.003
@@ -101,7 +101,7 @@ coopnav-multiagent-M5-N10:
   n_envs: 1
   n_timesteps: 150000             # K = 150 iterations (5 agent sub-envs x 200 steps)
   policy: MultiAgentPolicy
-  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
   vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
   learning_rate: 0.003
@@ -126,6 +126,7 @@ coopnav-parallel-M2-paper:
   n_steps: 200
   gamma: 0.99
   estimator: gpomdp
+  baseline: false                 # the paper's estimator (the package default is the critic)
 
 coopnav-multiagent-M2-paper:
   env_id: sb3_lapg/CooperativeNavigation-v0
@@ -139,6 +140,7 @@ coopnav-multiagent-M2-paper:
   n_steps: 200
   gamma: 0.99
   estimator: gpomdp
+  baseline: false                 # the paper's estimator (the package default is the critic)
 
 # ------------------------------------------------------------------------------------- Gymnasium classics
 # M = 5 heterogeneous learners (reward scales), episodes cut at T = 100 (CartPole) / T = 200 (Pendulum).
@@ -146,7 +148,7 @@ CartPole-v1:
   n_envs: 5
   n_timesteps: 250000             # K = 50 iterations of 5 x 1000 steps
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[32, 32], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[32, 32], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {max_episode_steps: 100}
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
@@ -161,7 +163,7 @@ Pendulum-v1:
   n_envs: 5
   n_timesteps: 1000000            # K = 100 iterations of 5 x 2000 steps (not tuned: a working example)
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, log_std_init=-0.5)"
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, log_std_init=-0.5, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
         reward_scales: [1.0, 0.5, 0.2, 0.1, 0.05]

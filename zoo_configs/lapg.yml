@@ -30,7 +30,7 @@ coopnav-parallel-M2:
   n_envs: 2                       # M = 2 learners
   n_timesteps: 120000             # K = 300 iterations
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20}
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
@@ -42,6 +42,7 @@ coopnav-parallel-M2:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 coopnav-parallel-M5:
   # Paper: each of the 5 learners solves a 5-agent world. With the 5-agent joint action (a team reward of 5
@@ -51,7 +52,7 @@ coopnav-parallel-M5:
   n_envs: 5                       # M = 5 learners
   n_timesteps: 250000             # K = 250 iterations
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20}   # paper: N: 5
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
@@ -63,6 +64,7 @@ coopnav-parallel-M5:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 coopnav-parallel-M5-N5:
   # The paper's M = 5 parallel set-up literally (5-agent worlds); does not learn within 300 iterations here.
@@ -70,7 +72,7 @@ coopnav-parallel-M5-N5:
   n_envs: 5
   n_timesteps: 300000             # K = 300 iterations
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 5, reward: lapg, max_cycles: 20}
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
@@ -82,6 +84,7 @@ coopnav-parallel-M5-N5:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 # --------------------------------------------------------------------------------------------- multi-agent RL
 # One shared M-agent world; the learners are the agents (own networks, MultiAgentPolicy); agent m's reward is
@@ -91,7 +94,7 @@ coopnav-multiagent-M2:
   n_envs: 1
   n_timesteps: 64000              # K = 160 iterations (M = 2 agent sub-envs)
   policy: MultiAgentPolicy
-  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 2, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.2]}
   vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
   learning_rate: 0.003
@@ -101,6 +104,7 @@ coopnav-multiagent-M2:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 coopnav-multiagent-M5:
   # Paper: N = 10 episodes per learner. With one world copy (N = 10) PG stayed flat for 120 iterations here
@@ -109,7 +113,7 @@ coopnav-multiagent-M5:
   n_envs: 8                       # world copies (paper: 1)
   n_timesteps: 1200000            # K = 150 iterations (8 copies x 5 agent sub-envs x 200 steps)
   policy: MultiAgentPolicy
-  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
   vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
   learning_rate: 0.003
@@ -119,6 +123,7 @@ coopnav-multiagent-M5:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 coopnav-multiagent-M5-N10:
   # The paper's M = 5 multi-agent set-up literally: one world copy, N = 10 episodes per learner per iteration.
@@ -126,7 +131,7 @@ coopnav-multiagent-M5-N10:
   n_envs: 1
   n_timesteps: 150000             # K = 150 iterations (5 agent sub-envs x 200 steps)
   policy: MultiAgentPolicy
-  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
   vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
   learning_rate: 0.003
@@ -136,6 +141,7 @@ coopnav-multiagent-M5-N10:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 # ------------------------------------------------------------------------- the paper's literal settings
 # stepsize 0.01, no baseline: kept so that the negative result can be re-run (it does not learn).
@@ -153,6 +159,8 @@ coopnav-parallel-M2-paper:
   n_steps: 200
   gamma: 0.99
   estimator: gpomdp
+  baseline: false                 # the paper's estimator (the package default is the critic)
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 coopnav-multiagent-M2-paper:
   env_id: sb3_lapg/CooperativeNavigation-v0
@@ -166,6 +174,8 @@ coopnav-multiagent-M2-paper:
   n_steps: 200
   gamma: 0.99
   estimator: gpomdp
+  baseline: false                 # the paper's estimator (the package default is the critic)
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 # ------------------------------------------------------------------------------------- Gymnasium classics
 # M = 5 heterogeneous learners (reward scales), episodes cut at T = 100 (CartPole) / T = 200 (Pendulum).
@@ -173,7 +183,7 @@ CartPole-v1:
   n_envs: 5
   n_timesteps: 250000             # K = 50 iterations of 5 x 1000 steps
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[32, 32], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[32, 32], activation_fn=nn.ReLU, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   env_kwargs: {max_episode_steps: 100}
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
@@ -185,12 +195,13 @@ CartPole-v1:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  movement: step                  # the paper's movement term (the package default is 'gradient')
 
 Pendulum-v1:
   n_envs: 5
   n_timesteps: 1000000            # K = 100 iterations of 5 x 2000 steps (not tuned: a working example)
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, log_std_init=-0.5)"
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, log_std_init=-0.5, optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))"
   vec_env_wrapper:
     - sb3_lapg.zoo.wrappers.learner_reward_scales:
         reward_scales: [1.0, 0.5, 0.2, 0.1, 0.05]
@@ -201,3 +212,4 @@ Pendulum-v1:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  movement: step                  # the paper's movement term (the package default is 'gradient')

@@ -137,11 +137,11 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 0.01,
-        n_steps: int = 200,
+        learning_rate: float | Schedule = 3e-3,
+        n_steps: int = 500,
         gamma: float = 0.99,
         estimator: Estimator = "gpomdp",
-        baseline: bool | str = False,
+        baseline: bool | str = "critic",
         critic_kwargs: dict[str, Any] | None = None,
         setting: str = "auto",
         n_envs: int | None = None,
@@ -173,11 +173,9 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
             raise ValueError(f"n_envs={n_envs} does not match the VecEnv's num_envs={env.num_envs}; omit n_envs")
         if isinstance(env, VecEnv) and env.num_envs > MAX_LEARNERS * 64:
             raise ValueError(f"the VecEnv has {env.num_envs} sub-envs; at most {MAX_LEARNERS * 64} are supported")
+        # The default optimizer is the policy's, Adam: unlike the paper's heavy-ball SGD (the `*-paper` entries), its
+        # step does not scale with the rewards, so one stepsize serves tasks of any reward scale (docs/benchmarks.md).
         policy_kwargs = dict(policy_kwargs or {})
-        # The paper's optimizer (Section V): heavy-ball momentum SGD, set the way A2C sets RMSprop.
-        if "optimizer_class" not in policy_kwargs:
-            policy_kwargs["optimizer_class"] = th.optim.SGD
-            policy_kwargs["optimizer_kwargs"] = {"momentum": 0.6, **policy_kwargs.get("optimizer_kwargs", {})}
         super().__init__(
             policy,
             env,

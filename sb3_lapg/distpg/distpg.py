@@ -23,7 +23,9 @@ class DistPG(AggregatedPolicyGradient):
         ``"MultiAgentPolicy"``, or a class)
     :param env: the environment: a VecEnv whose sub-envs are the learners, or a registered env id (then ``n_envs``
         copies are made with ``make_vec_env``)
-    :param learning_rate: the stepsize α (a float or a schedule of the remaining progress)
+    :param learning_rate: the stepsize α (a float or a schedule of the remaining progress). The default 3e-3 is
+        chosen for the default Adam optimizer (docs/benchmarks.md); with SGD a stepsize only has meaning relative to
+        the reward scale (the paper's 0.01 with rewards × 0.3 is the same run as 0.003)
     :param n_steps: steps per learner per iteration, N·T (see :class:`~sb3_lapg.LAPG`)
     :param gamma: the discount factor γ of the losses
     :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
@@ -34,8 +36,8 @@ class DistPG(AggregatedPolicyGradient):
     :param n_episodes: collect exactly N whole episodes per sub-env per iteration (see :class:`~sb3_lapg.LAPG`)
     :param stats_window_size: window size for the rollout logging (episodes)
     :param tensorboard_log: the log location for TensorBoard (if None, no logging)
-    :param policy_kwargs: additional arguments for the policy; the default optimizer is heavy-ball SGD with
-        momentum 0.6, overridden by ``optimizer_class``/``optimizer_kwargs``
+    :param policy_kwargs: additional arguments for the policy; the default optimizer is Adam (the paper's is
+        heavy-ball SGD with momentum 0.6: ``optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6)``)
     :param verbose: verbosity level: 0 no output, 1 info, 2 debug
     :param seed: seed for the pseudo random generators
     :param device: device (cpu, cuda, ...) on which the code should be run

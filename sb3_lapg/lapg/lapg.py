@@ -41,26 +41,33 @@ class LAPG(AggregatedPolicyGradient):
         ``"MultiAgentPolicy"``, or a class)
     :param env: the environment: a VecEnv whose sub-envs are the learners, or a registered env id (then ``n_envs``
         copies are made with ``make_vec_env``)
-    :param learning_rate: the stepsize α (a float or a schedule of the remaining progress)
-    :param n_steps: steps per learner per iteration, N·T; a trailing episode cut by the rollout is dropped
-        (kept only when it is a learner's only episode), so choose a multiple of the episode length T
+    :param learning_rate: the stepsize α (a float or a schedule of the remaining progress). The default 3e-3 is
+        chosen for the default Adam optimizer (docs/benchmarks.md); with SGD a stepsize only has meaning relative to
+        the reward scale (the paper's 0.01 with rewards × 0.3 is the same run as 0.003)
+    :param n_steps: steps per learner per iteration, N·T (default 500: whole episodes of CartPole-v1 and
+        Acrobot-v1); a trailing episode cut by the rollout is dropped (kept only when it is a learner's only
+        episode), so choose a multiple of the episode length T
     :param gamma: the discount factor γ of the losses
     :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
     :param baseline: a baseline subtracted from each weight, local to the learner, unbiased, not in the paper:
-        ``False``/``"none"`` (the paper's estimator), ``True``/``"leave_one_out"`` (the mean loss-to-go of the
-        learner's other episodes at the same step) or ``"critic"`` (learner m's own value function V_m of its own
-        loss, ``γ^τ V_m(s_τ)``, fitted by learner m after each iteration and used from the next: never uploaded)
+        ``"critic"`` (default: learner m's own value function V_m of its own loss and of the time step,
+        ``γ^τ V_m(s_τ, τ)``, fitted by learner m after each iteration and used from the next: never uploaded),
+        ``True``/``"leave_one_out"`` (the mean loss-to-go of the learner's other episodes at the same step) or
+        ``False``/``"none"`` (the paper's estimator)
     :param critic_kwargs: with ``baseline="critic"``: ``net_arch`` (default ``[64, 64]``), ``learning_rate``
-        (Adam, default 1e-3), ``n_epochs`` (full-batch steps per iteration, default 10), ``activation_fn``
+        (Adam, default 1e-3), ``n_epochs`` (full-batch steps per iteration, default 10), ``activation_fn``,
+        ``time_feature`` (default ``True``: τ / horizon is an input) and ``horizon`` (default: the env's episode
+        cap, ``spec.max_episode_steps`` or ``max_cycles``, else ``n_steps``)
     :param D: D, the number of past parameter differences in the LAPG condition
     :param xi: ξ, the weight of the parameter-movement term; ``None`` means 1/D (the paper's choice)
     :param sigma2: σ²_m: a number used for every learner, or ``"batch"`` for an on-the-fly estimate of the variance
         of each learner's mini-batch mean from its per-episode gradients (the paper's literal rule; costs one
         backward pass per episode). The default 0 is the LAG rule: see ``docs/benchmarks.md`` for why
     :param sigma2_coef: c_σ, the coefficient of σ²_m (6 in the paper)
-    :param movement: the movement term of eq. (15): ``"step"`` (‖θ^{k+1−d} − θ^{k−d}‖², the paper's; with the default
-        heavy-ball optimizer it includes the momentum) or ``"gradient"`` (‖α ∇̂^{k−d}‖², the plain gradient step of
-        the derivation, Δθ = −α∇̂). Not in the paper as an option
+    :param movement: the movement term of eq. (15): ``"gradient"`` (default: ‖α ∇̂^{k−d}‖², the plain gradient step
+        of the derivation, Δθ = −α∇̂, whatever the optimizer does with it) or ``"step"`` (‖θ^{k+1−d} − θ^{k−d}‖², the
+        paper's literal term; with heavy-ball SGD it includes the momentum, with Adam it no longer scales with the
+        gradients). Not in the paper as an option
     :param max_staleness: D̄, a bound on staleness (the clock rule of LAQ/LASG): a learner that has been silent for
         D̄ iterations uploads whatever its innovation. ``None`` (default): no bound, the paper's rule
     :param setting: ``"auto"`` (multi-agent for an agent-grouped VecEnv, else parallel), ``"parallel"`` or
@@ -72,8 +79,9 @@ class LAPG(AggregatedPolicyGradient):
         episodes are its world copy's, so learner m gets N episodes per copy
     :param stats_window_size: window size for the rollout logging (episodes)
     :param tensorboard_log: the log location for TensorBoard (if None, no logging)
-    :param policy_kwargs: additional arguments for the policy; the default optimizer is heavy-ball SGD with
-        momentum 0.6 (the paper's Section V), overridden by ``optimizer_class``/``optimizer_kwargs``
+    :param policy_kwargs: additional arguments for the policy; the default optimizer is Adam (the paper's Section V
+        uses heavy-ball SGD with momentum 0.6: ``optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6)``,
+        as the ``*-paper`` config entries set it)
     :param verbose: verbosity level: 0 no output, 1 info, 2 debug
     :param seed: seed for the pseudo random generators
     :param device: device (cpu, cuda, ...) on which the code should be run
@@ -84,17 +92,17 @@ class LAPG(AggregatedPolicyGradient):
         self,
         policy: str | type[BasePolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 0.01,
-        n_steps: int = 200,
+        learning_rate: float | Schedule = 3e-3,
+        n_steps: int = 500,
         gamma: float = 0.99,
         estimator: Estimator = "gpomdp",
-        baseline: bool | str = False,
+        baseline: bool | str = "critic",
         critic_kwargs: dict[str, Any] | None = None,
         D: int = 10,
         xi: float | None = None,
         sigma2: float | str = 0.0,
         sigma2_coef: float = 6.0,
-        movement: str = "step",
+        movement: str = "gradient",
         max_staleness: int | None = None,
         setting: str = "auto",
         n_envs: int | None = None,
