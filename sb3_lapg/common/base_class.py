@@ -32,12 +32,19 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import obs_as_tensor, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
-from torch.func import functional_call
+from torch.func import functional_call, vjp, vmap
 
 from sb3_lapg.common.batch import LearnerBatch
 from sb3_lapg.common.critics import LocalCritics, critic_settings
 from sb3_lapg.common.errors import NonFiniteError
-from sb3_lapg.common.estimators import ESTIMATORS, Estimator, batched_gradients, episode_ids, loss_to_go
+from sb3_lapg.common.estimators import (
+    ESTIMATORS,
+    Estimator,
+    batched_gradients,
+    episode_ids,
+    loss_to_go,
+)
+from sb3_lapg.common.estimators import importance_weights as weights_at_anchor
 from sb3_lapg.common.layout import SETTINGS, LearnerLayout, resolve_layout
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
@@ -64,11 +71,14 @@ class LearnerStepResult:
     :param batch: the rollout, arranged for the estimators.
     :param fresh: ``(M, P)`` ∇̂_m = ∇̂_{N,T} L_m(θ^k), every learner's mini-batch gradient (eq. (9)).
     :param sigma2: ``(M,)`` σ²_m as the rule uses it.
+    :param reference: ``(M, P)`` ∇̂_m^IS(θ̂_m), the importance-weighted gradient of the same batch at each learner's
+        last upload point (the same-sample innovation's comparison point); ``None`` unless it was asked for.
     """
 
     batch: LearnerBatch
     fresh: th.Tensor
     sigma2: np.ndarray
+    reference: th.Tensor | None = None
 
 
 @dataclass
@@ -125,6 +135,10 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         "MultiInputPolicy": MultiInputActorPolicy,
         "MultiAgentPolicy": MultiAgentPolicy,
     }
+    #: which point the rule compares ∇̂_m(θ^k) with (LAPG's ``innovation``); models saved before it are "stale"
+    innovation: str = "stale"
+    #: the truncation c of the importance weights of the same-sample innovation (``None``: none)
+    is_clip: float | None = None
 
     def __init__(
         self,
@@ -207,6 +221,7 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         self.communication: CommunicationLedger | None = None
         self.rule: CommunicationRule | None = None
         self._lagged_gradients: th.Tensor | None = None
+        self._anchor_parameters: th.Tensor | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -275,6 +290,9 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
             # NaN marks "not restored yet": load() checks that pytorch_variables.pth filled them in
             fill = float("nan") if loading_trained else 0.0
             self._lagged_gradients = th.full((self.n_learners, self.n_params), fill, device=self.device)
+        if getattr(self, "_anchor_parameters", None) is None:  # files saved before θ̂_m was kept: NaN, "unknown"
+            fill = float("nan") if loading_trained else 0.0
+            self._anchor_parameters = th.full((self.n_learners, self.n_params), fill, device=self.device)
 
     @classmethod
     def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto",
@@ -290,13 +308,16 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         if th.isnan(model._lagged_gradients).any():
             raise ValueError(f"{short(path)} has trained but lacks its lagged gradients (pytorch_variables.pth); "
                              "it cannot be resumed")
+        if model.innovation == "same_sample" and th.isnan(model._anchor_parameters).any():
+            raise ValueError(f"{short(path)} has trained with innovation='same_sample' but lacks the learners' "
+                             "upload points θ̂_m (pytorch_variables.pth); it cannot be resumed")
         return model
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         if self.critics is not None:  # each learner's V_m and its optimizer: local state, saved, never uploaded
             state_dicts = [*state_dicts, "critics", "critics.optimizer"]
-        return state_dicts, [*variables, "_lagged_gradients"]
+        return state_dicts, [*variables, "_lagged_gradients", "_anchor_parameters"]
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_setting", "_warned"]
@@ -323,6 +344,17 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
     def lagged_gradient(self, learner: int) -> th.Tensor:
         """The controller's ∇̂_m(θ̂_m) of learner m, a copy (sent to a learner that must resync)."""
         return self._lagged_gradients[learner].detach().cpu().clone()
+
+    @property
+    def anchor_parameters(self) -> th.Tensor:
+        """``(M, P)`` θ̂_m, the parameters at every learner's last upload (known to the controller, which knows
+        θ^k and who uploaded when), a copy."""
+        return self._anchor_parameters.detach().clone()
+
+    def anchor_parameter(self, learner: int) -> th.Tensor:
+        """θ̂_m of learner m, a copy (sent with the lagged gradient to a learner that must resync, when the rule
+        uses the same-sample innovation)."""
+        return self._anchor_parameters[learner].detach().cpu().clone()
 
     # ---------------------------------------------------------------------------------------------- rollouts
     def collect_rollouts(
@@ -458,11 +490,15 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         θ^{k+1} = θ^k − α Σ_m ∇̂_m(θ̂_m^k) (eqs. (11)–(12)).
         """
         alpha = self.set_round_learning_rate(self._current_progress_remaining)
-        # learners: each computes ∇̂_m from its own rollout (and σ²_m, when the rule estimates it)
-        step = self.learner_step()
-        # communication rule on the innovation δ∇_m^k; every learner uploads at k = 1
-        decision = self.rule.decide(step.fresh, self._lagged_gradients, alpha, step.sigma2,
-                                    first_iteration=self.communication.n_iterations == 0)
+        first = self.communication.n_iterations == 0
+        # learners: each computes ∇̂_m from its own rollout (and σ²_m, when the rule estimates it; and, for the
+        # same-sample innovation, ∇̂_m^IS(θ̂_m) from the same rollout)
+        same_sample = self.innovation == "same_sample" and not first
+        step = self.learner_step(anchors=self._anchor_parameters if same_sample else None)
+        # communication rule on the innovation δ∇_m^k (tested against the same-sample point when asked); every
+        # learner uploads at k = 1. What is uploaded is δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m) either way.
+        compared = step.reference if same_sample else self._lagged_gradients
+        decision = self.rule.decide(step.fresh, compared, alpha, step.sigma2, first_iteration=first)
         # controller: the lagged aggregate, the step, the rule's memory, the ledger
         self.apply_uploads(Uploads(decision.uploaded, step.fresh - self._lagged_gradients, decision.innovation_sq,
                                    decision.threshold, step.batch.mean_return, step.sigma2, decision.forced), alpha)
@@ -481,10 +517,14 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         update_learning_rate(self.policy.optimizer, alpha)
         return alpha
 
-    def learner_step(self) -> LearnerStepResult:
+    def learner_step(self, anchors: th.Tensor | None = None) -> LearnerStepResult:
         """The learners' side of an iteration, from the rollout in ``self.rollout_buffer``: every learner's ∇̂_m
         ``(M, P)`` and σ²_m ``(M,)`` as the rule uses it. Raises :class:`NonFiniteError` on a non-finite reward,
-        observation or gradient, naming the learner."""
+        observation or gradient, naming the learner.
+
+        :param anchors: ``(M, P)`` θ̂_m of every learner: then ``reference`` is ∇̂_m^IS(θ̂_m), the importance-weighted
+            gradient of the same batch at θ̂_m (:meth:`same_sample_gradients`).
+        """
         self._check_rollout_finite()
         self._check_rollout_coverage()
         kind = baseline_kind(self.baseline)
@@ -492,8 +532,9 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         values = self._critic_values() if kind == "critic" else None
         batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma,
                                             self.estimator, per_episode=self.per_episode_gradients,
-                                            baseline=kind, state_values=values)
+                                            baseline=kind, state_values=values, importance=anchors is not None)
         fresh, estimated_sigma2 = self._learner_gradients(batch)
+        reference = None if anchors is None else self.same_sample_gradients(batch, anchors)
         if kind == "critic":
             self._fit_critics()
         sigma2 = np.asarray(self.rule_variance(estimated_sigma2), dtype=np.float64)
@@ -504,13 +545,17 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
                     "learning_rate, which only has meaning relative to the reward scale (docs: troubleshooting)"))
             if not np.isfinite(sigma2[m]):
                 raise NonFiniteError("sigma2", self.iteration, m)
+            if reference is not None and not bool(th.isfinite(reference[m]).all()):
+                raise NonFiniteError("gradient", self.iteration, m, detail=(
+                    f"its importance-weighted gradient at θ̂_m (same-sample innovation); set is_clip (now "
+                    f"{self.is_clip}) to truncate the ratios"))
         if batch.per_episode and hasattr(self, "_logger"):
             # gradient signal-to-noise per learner: ‖E ĝ_m‖² / σ²(ĝ_m), with ‖E ĝ_m‖² ≈ ‖ĝ_m‖² − σ² (unbiased)
             norm_sq = (fresh.double() ** 2).sum(dim=1).cpu().numpy()
             for m, (g2, v) in enumerate(zip(norm_sq, estimated_sigma2, strict=True)):
                 if v > 0:
                     self.logger.record(f"train/learner_{m}/gradient_snr", float(max(g2 - v, 0.0) / v))
-        return LearnerStepResult(batch, fresh, sigma2)
+        return LearnerStepResult(batch, fresh, sigma2, reference)
 
     def _by_learner(self, array: Any) -> Any:
         """``(n_steps, n_envs, ...)`` buffer arrays → ``(rows, M, ...)`` with learner m on axis 1 (multi-agent:
@@ -575,9 +620,9 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
                           "episode length, or set n_episodes to collect whole episodes",
                           stacklevel=find_user_stacklevel())
 
-    def _learner_gradients(self, batch: LearnerBatch) -> tuple[th.Tensor, np.ndarray]:
-        """∇̂_m for every learner ``(M, P)`` and the variance σ²_m of each mini-batch mean ``(M,)``."""
-        params = {n: p.detach() for n, p in self.policy.named_parameters()}
+    def _log_prob_function(self, batch: LearnerBatch) -> tuple[Any, Any]:
+        """``log_prob(θ, obs, actions)``, a pure function of θ by name, and the batch's observations as it wants
+        them (preprocessed once, outside the vectorised passes)."""
         log_prob_module = _LogProb(self.policy, self._setting.log_prob)
         observations = batch.observations
         if isinstance(self.policy, ActorPolicy):  # one-hot etc. once, outside the vectorised gradient
@@ -586,17 +631,30 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         def log_prob(theta: dict[str, th.Tensor], obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
             return functional_call(log_prob_module, {f"policy.{n}": p for n, p in theta.items()}, (obs, actions))
 
-        if isinstance(self.policy, MultiAgentPolicy):  # every weighting from one backward pass
-            grads = self.policy.score_gradients(observations, batch.actions, batch.weights)  # (G, K, P)
-        else:
-            grads = batched_gradients(log_prob, params, observations, batch.actions, batch.weights)
+        return log_prob, observations
+
+    def _per_learner(self, grads: th.Tensor, batch: LearnerBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``(G, K, P)`` gradients of the weightings → ``(M, P)`` learner means; also the flat rows and owners."""
         grads = grads.reshape(-1, grads.shape[-1])
         owner = th.as_tensor(batch.owner.reshape(-1), device=grads.device)
         n_episodes = th.as_tensor(batch.n_episodes, dtype=grads.dtype, device=grads.device)
         valid = owner >= 0
-        fresh = th.zeros(self.n_learners, grads.shape[-1], dtype=grads.dtype, device=grads.device)
-        fresh.index_add_(0, owner[valid], grads[valid])
-        fresh /= n_episodes[:, None]
+        means = th.zeros(self.n_learners, grads.shape[-1], dtype=grads.dtype, device=grads.device)
+        means.index_add_(0, owner[valid], grads[valid])
+        means /= n_episodes[:, None]
+        return means, grads, owner
+
+    def _learner_gradients(self, batch: LearnerBatch) -> tuple[th.Tensor, np.ndarray]:
+        """∇̂_m for every learner ``(M, P)`` and the variance σ²_m of each mini-batch mean ``(M,)``."""
+        params = {n: p.detach() for n, p in self.policy.named_parameters()}
+        log_prob, observations = self._log_prob_function(batch)
+        if isinstance(self.policy, MultiAgentPolicy):  # every weighting from one backward pass
+            grads = self.policy.score_gradients(observations, batch.actions, batch.weights)  # (G, K, P)
+        else:
+            grads = batched_gradients(log_prob, params, observations, batch.actions, batch.weights)
+        fresh, grads, owner = self._per_learner(grads, batch)
+        n_episodes = th.as_tensor(batch.n_episodes, dtype=grads.dtype, device=grads.device)
+        valid = owner >= 0
         sigma2 = np.zeros(self.n_learners)
         if batch.per_episode:
             # variance of the mini-batch mean from the spread of the per-episode gradients
@@ -606,6 +664,73 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
             denom = n_episodes * (n_episodes - 1)
             sigma2 = th.where(denom > 0, spread / denom.clamp(min=1), th.zeros_like(spread)).cpu().numpy()
         return fresh, sigma2
+
+    # ------------------------------------------------------------------------------ same-sample innovation
+    def _anchored_parameters(self, batch: LearnerBatch, flat: th.Tensor) -> dict[str, th.Tensor]:
+        """``(M, P)`` flat parameter sets → by name, ``(G, K, *shape)``: the set of each weighting's learner."""
+        owner = th.as_tensor(batch.owner, device=flat.device).clamp(min=0)  # padding: any set (its weights are 0)
+        per_weighting = flat[owner]  # (G, K, P)
+        params, offset = {}, 0
+        for name, p in self.policy.named_parameters():
+            params[name] = per_weighting[..., offset : offset + p.numel()].reshape(*owner.shape, *p.shape)
+            offset += p.numel()
+        return params
+
+    def _check_anchors(self, anchors: th.Tensor) -> th.Tensor:
+        anchors = th.as_tensor(anchors)
+        if anchors.shape != (self.n_learners, self.n_params) or not bool(th.isfinite(anchors).all()):
+            raise ValueError(f"anchors (θ̂_m of every learner) must be finite of shape ({self.n_learners}, "
+                             f"{self.n_params}); got shape {tuple(anchors.shape)}")
+        return anchors.to(self.device, next(self.policy.parameters()).dtype)
+
+    def importance_weights(self, batch: LearnerBatch, anchors: th.Tensor) -> th.Tensor:
+        """``(G, K, L)`` the per-step weights of ∇̂_m^IS(θ̂_m) (:func:`~sb3_lapg.common.estimators.importance_weights`)
+        with learner m's ratios π(a|s; θ̂_m)/π(a|s; θ^k), truncated at ``is_clip``; θ^k is the policy's θ.
+
+        Both log-probabilities come from one batched forward pass each, over per-weighting parameter sets of the
+        same layout, so θ̂_m = θ^k gives ratios of exactly 1 (and the ordinary weights bit for bit).
+        """
+        if batch.importance is None:
+            raise ValueError("the batch has no importance terms: build it with importance=True")
+        anchors = self._check_anchors(anchors)
+        log_prob, observations = self._log_prob_function(batch)
+
+        def log_probs(params: dict[str, th.Tensor]) -> th.Tensor:  # (G, K, L)
+            def per_group(p: dict[str, th.Tensor], obs: Any, actions: th.Tensor) -> th.Tensor:
+                return vmap(lambda q: log_prob(q, obs, actions))(p)
+            with th.no_grad():
+                return vmap(per_group)(params, observations, batch.actions)
+
+        theta = self.parameter_vector().to(anchors.dtype)
+        current = theta[None].expand(self.n_learners, -1).contiguous()
+        log_ratio = log_probs(self._anchored_parameters(batch, anchors)) - log_probs(
+            self._anchored_parameters(batch, current))
+        return weights_at_anchor(batch.weights, log_ratio, batch.importance, self.estimator, self.is_clip)
+
+    def same_sample_gradients(self, batch: LearnerBatch, anchors: th.Tensor) -> th.Tensor:
+        """``(M, P)`` ∇̂_m^IS(θ̂_m): learner m's gradient at its own θ̂_m from its current batch (sampled under θ^k),
+        importance weighted (:meth:`importance_weights`). One batched vjp over the per-learner parameter sets: no
+        extra samples and no communication. The same-sample innovation tests ‖∇̂_m(θ^k) − ∇̂_m^IS(θ̂_m)‖², in which
+        the sampling noise of the shared batch largely cancels.
+
+        :param batch: the batch, built with ``importance=True``.
+        :param anchors: ``(M, P)`` θ̂_m of every learner.
+        """
+        anchors = self._check_anchors(anchors)
+        weights = self.importance_weights(batch, anchors)
+        log_prob, observations = self._log_prob_function(batch)
+        names = [name for name, _ in self.policy.named_parameters()]
+
+        def per_weighting(p: dict[str, th.Tensor], obs: Any, actions: th.Tensor, w: th.Tensor) -> th.Tensor:
+            _, pullback = vjp(lambda q: log_prob(q, obs, actions), p)
+            grads = pullback(w)[0]
+            return th.cat([grads[name].reshape(-1) for name in names])
+
+        def per_group(p: dict[str, th.Tensor], obs: Any, actions: th.Tensor, w: th.Tensor) -> th.Tensor:
+            return vmap(per_weighting, in_dims=(0, None, None, 0))(p, obs, actions, w)
+
+        grads = vmap(per_group)(self._anchored_parameters(batch, anchors), observations, batch.actions, weights)
+        return self._per_learner(grads, batch)[0]
 
     def apply_uploads(self, uploads: Uploads, learning_rate: float) -> RoundResult:
         """The controller's side of iteration k (eqs. (11)–(12)), given what the learners sent.
@@ -629,8 +754,11 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         lagged = self._lagged_gradients.clone()
         lagged[mask] = lagged[mask] + innovations[mask]
         aggregate = lagged.sum(dim=0)  # ∇̂^k = Σ_m ∇̂_m(θ̂_m^k)
+        theta = self.parameter_vector()
         step_sq_norm = self._step(aggregate, k)  # raises, restoring θ and the optimizer, if the step is not finite
         self._lagged_gradients = lagged
+        # θ̂_m = θ^k for the learners in M^k: the controller knows it without being told
+        self._anchor_parameters[mask] = theta.to(self._anchor_parameters.dtype)
         self.rule.observe_round(uploaded, step_sq_norm, float(learning_rate**2 * (aggregate.double() ** 2).sum()))
         self._n_updates += 1
         self.communication.record(uploaded, self.num_timesteps, uploads.mean_return)

@@ -35,6 +35,52 @@ class LearnerBatch:
     n_episodes: np.ndarray
     per_episode: bool
     mean_return: float
+    importance: ImportanceTerms | None = None
+
+
+@dataclass
+class ImportanceTerms:
+    """What the importance-weighted gradient at another θ̂ needs beyond the weights
+    (:func:`~sb3_lapg.common.estimators.importance_weights`); built only for the same-sample innovation.
+
+    :param losses: ``(G, K, L)`` float64 γ^t ℓ_t of weighting k at each step (t from the episode's start; 0 on
+        padding and dropped steps).
+    :param baseline: ``(G, K, L)`` float64 b_τ, the baseline the ordinary weight subtracted (0 without one).
+    :param order: ``(G, L)`` a permutation of each group's steps that makes every episode contiguous, in time order.
+    :param start: ``(G, L)`` in that order, the position of the first step of each position's episode.
+    :param end: ``(G, L)`` in that order, the position of its last step.
+    :param valid: ``(G, L)`` steps of kept episodes (not padding, not dropped), in the group's own order.
+    """
+
+    losses: th.Tensor
+    baseline: th.Tensor
+    order: th.Tensor
+    start: th.Tensor
+    end: th.Tensor
+    valid: th.Tensor
+
+
+def importance_terms(losses: np.ndarray, baseline: np.ndarray, episode: np.ndarray,
+                     device: th.device | str) -> ImportanceTerms:
+    """:class:`ImportanceTerms` from ``(G, K, L)`` losses and baselines and ``(G, L)`` episode ids per group
+    (``-1``: padding or dropped). A group may interleave several episodes (a multi-agent group holds every copy)."""
+    n_groups, length = episode.shape
+    key = np.where(episode >= 0, episode, np.iinfo(np.int64).max)  # invalid steps last, as one segment
+    order = np.argsort(key, axis=1, kind="stable")
+    segment = np.take_along_axis(key, order, axis=1)
+    position = np.broadcast_to(np.arange(length), (n_groups, length))
+    first = np.ones((n_groups, length), dtype=bool)
+    first[:, 1:] = segment[:, 1:] != segment[:, :-1]
+    last = np.ones((n_groups, length), dtype=bool)
+    last[:, :-1] = segment[:, :-1] != segment[:, 1:]
+    start = np.maximum.accumulate(np.where(first, position, 0), axis=1)
+    end = np.minimum.accumulate(np.where(last, position, length - 1)[:, ::-1], axis=1)[:, ::-1]
+
+    def tensor(a: np.ndarray, dtype: th.dtype) -> th.Tensor:
+        return th.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
+
+    return ImportanceTerms(tensor(losses, th.float64), tensor(baseline, th.float64), tensor(order, th.long),
+                           tensor(start, th.long), tensor(end, th.long), tensor(episode >= 0, th.bool))
 
 
 def actions_for_log_prob(actions: np.ndarray, action_space: spaces.Space, device: th.device) -> th.Tensor:

@@ -13,12 +13,16 @@ gradient (and every episode's, for the variance estimate) at once: see :func:`ba
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch as th
 from torch.func import vjp, vmap
+
+if TYPE_CHECKING:
+    from sb3_lapg.common.batch import ImportanceTerms
 
 Estimator = Literal["gpomdp", "reinforce"]
 ESTIMATORS: tuple[str, ...] = ("gpomdp", "reinforce")
@@ -58,13 +62,19 @@ def score_weights(losses: np.ndarray, ids: np.ndarray, gamma: float, estimator: 
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator={estimator!r} is not supported; allowed: {ESTIMATORS}")
     t, first, next_first = _episode_bounds(ids)
-    discounted = np.where(ids >= 0, losses * gamma ** (t - first), 0.0)
+    discounted = discounted_losses(losses, ids, gamma)
     # to_go[τ] = Σ_{t ≥ τ} discounted[t] over the whole column; an episode's sums are differences of it
     to_go = np.vstack([np.cumsum(discounted[::-1], axis=0)[::-1], np.zeros((1, ids.shape[1]))])
     cols = np.arange(ids.shape[1])[None, :]
     head = first if estimator == "reinforce" else np.broadcast_to(t, ids.shape)
     weights = to_go[head, cols] - to_go[next_first, cols]
     return np.where(ids >= 0, weights, 0.0)
+
+
+def discounted_losses(losses: np.ndarray, ids: np.ndarray, gamma: float) -> np.ndarray:
+    """``γ^t ℓ_t`` with t counted from each step's episode start, zero on dropped steps ``(n_steps, n_cols)``."""
+    t, first, _ = _episode_bounds(ids)
+    return np.where(ids >= 0, losses * gamma ** (t - first), 0.0)
 
 
 def _episode_bounds(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -165,3 +175,55 @@ def batched_gradients(
         return th.cat([grads[name].reshape(w.shape[0], -1) for name in params], dim=1)
 
     return vmap(per_group)(observations, actions, weights)
+
+
+def importance_weights(
+    weights: th.Tensor,
+    log_ratio: th.Tensor,
+    terms: ImportanceTerms,
+    estimator: Estimator,
+    clip: float | None = None,
+) -> th.Tensor:
+    """Per-step weights of the importance-weighted estimate of ∇L(θ̂) from samples of θ^k (same-sample innovation).
+
+    With ρ_{0:t} = Π_{τ'≤t} π(a_τ'|s_τ'; θ̂)/π(a_τ'|s_τ'; θ^k) over τ's own episode, truncated to min(ρ_{0:t}, c)
+    when ``clip`` is c, the weight of ∇log π(a_τ|s_τ; θ̂) is
+
+        G(PO)MDP (per-decision):   Σ_{t≥τ} ρ_{0:t} γ^t ℓ_t − ρ_{0:τ} b_τ,
+        REINFORCE (whole episode): ρ_{0:T−1} (Σ_t γ^t ℓ_t − b_τ),
+
+    with b_τ the baseline the ordinary weight subtracted (0 without one). Both are unbiased for ∇L(θ̂) when not
+    truncated. The weights are computed as ``weights`` plus a correction proportional to ρ − 1, in float64 and from
+    log ρ (no overflow of the products), so that ratios of exactly 1 (θ̂ = θ^k) give ``weights`` bit for bit.
+
+    :param weights: ``(G, K, L)`` the ordinary weights w_τ (baseline subtracted), as in the batch.
+    :param log_ratio: ``(G, K, L)`` log π(a_τ|s_τ; θ̂) − log π(a_τ|s_τ; θ^k), θ̂ that of weighting k's learner.
+    :param terms: the batch's episode structure and the discounted losses and baselines of every weighting.
+    :param estimator: ``"gpomdp"`` or ``"reinforce"``.
+    :param clip: c ≥ 1, the truncation of ρ_{0:t}; ``None``: no truncation.
+    """
+    n_groups, n_weightings, length = weights.shape
+
+    def along(index: th.Tensor) -> th.Tensor:
+        return index[:, None, :].expand(n_groups, n_weightings, length)
+
+    order, start, end = along(terms.order), along(terms.start), along(terms.end)
+    valid = terms.valid[:, None, :]
+    # episodes contiguous and in time order: a segmented cumulative sum is a cumsum minus its value at the start
+    steps = th.where(valid, log_ratio.double(), 0.0).gather(2, order)
+    total = steps.cumsum(2)
+    log_rho = total - (total.gather(2, start) - steps.gather(2, start))
+    if clip is not None and math.isfinite(clip):
+        log_rho = log_rho.clamp(max=math.log(clip))
+    excess = th.expm1(log_rho)  # ρ − 1, exactly 0 where ρ = 1
+    if estimator == "gpomdp":
+        terms_t = excess * terms.losses.gather(2, order)
+        running = terms_t.cumsum(2)
+        to_go = running.gather(2, end) - running + terms_t  # Σ_{t≥τ} within τ's episode
+        correction = to_go - excess * terms.baseline.gather(2, order)
+    elif estimator == "reinforce":
+        correction = excess.gather(2, end) * weights.double().gather(2, order)
+    else:
+        raise ValueError(f"estimator={estimator!r} is not supported; allowed: {ESTIMATORS}")
+    unsorted = th.zeros_like(correction).scatter_(2, order, correction)
+    return th.where(valid, weights.double() + unsorted, weights.double()).to(weights.dtype)

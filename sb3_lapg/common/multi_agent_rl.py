@@ -7,9 +7,10 @@ import torch as th
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_lapg.common.batch import EpisodeSlots, LearnerBatch, actions_for_log_prob
+from sb3_lapg.common.batch import EpisodeSlots, LearnerBatch, actions_for_log_prob, importance_terms
 from sb3_lapg.common.estimators import (
     Estimator,
+    discounted_losses,
     episode_ids,
     score_weights,
     subtract_baseline,
@@ -52,12 +53,15 @@ class MultiAgentSetting:
         per_episode: bool,
         baseline: str = "none",
         state_values: np.ndarray | None = None,
+        importance: bool = False,
     ) -> LearnerBatch:
         """The batch of one iteration.
 
         :param baseline: ``"none"``, ``"leave_one_out"`` (pooled over the copies: learner m's episodes are those of
             every copy) or ``"critic"`` (then ``state_values`` ``(n_steps, copies × N)`` is agent m's V_m of its own
             observation, on agent m's columns).
+        :param importance: also build the :class:`~sb3_lapg.common.batch.ImportanceTerms` (same-sample innovation):
+            learner m's ratios are those of the joint policy, under θ̂_m and θ^k.
         """
         starts = self._by_copy(buffer.episode_starts)
         if not (starts == starts[:, :, :1]).all():
@@ -67,12 +71,16 @@ class MultiAgentSetting:
         rewards = self._by_copy(buffer.rewards)  # (n, B, N)
         # w^m_τ of every agent m on every copy's joint samples: (n, B, M)
         per_agent = [score_weights(-rewards[:, :, m], ids, gamma, estimator) for m in range(self.n_agents)]
+        raw_weights = np.stack(per_agent, axis=-1)
         if baseline == "leave_one_out":  # learner m's episodes are those of every copy: pool them
             per_agent = [subtract_baseline(w, ids, pooled=True) for w in per_agent]
         elif baseline == "critic":
             values = self._by_copy(state_values)  # (n, B, N): V_m(o_m) on agent m's own view
             per_agent = [subtract_state_baseline(w, ids, values[:, :, m], gamma) for m, w in enumerate(per_agent)]
         step_weights = np.stack(per_agent, axis=-1)
+        if importance:
+            losses = np.stack([discounted_losses(-rewards[:, :, m], ids, gamma) for m in range(self.n_agents)], -1)
+            amounts = raw_weights - step_weights
         n_episodes = np.full(self.n_agents, copy_episodes.sum())
         kept = np.where((ids >= 0)[:, :, None], rewards, 0.0)
         mean_return = float((kept.sum(axis=(0, 1)) / n_episodes).mean())
@@ -82,6 +90,10 @@ class MultiAgentSetting:
             slots = EpisodeSlots(ids, copy_episodes)
             weights = slots.gather(step_weights).transpose(0, 2, 1) * slots.mask[:, None, :]  # (episodes, M, L)
             obs, actions = slots.gather(obs), slots.gather(actions)
+            if importance:
+                terms = importance_terms(slots.gather(losses).transpose(0, 2, 1) * slots.mask[:, None, :],
+                                         slots.gather(amounts).transpose(0, 2, 1) * slots.mask[:, None, :],
+                                         np.where(slots.mask, 0, -1), buffer.device)
         else:
             # One group of every copy's samples: learner m's gradient is one weighted sum over all of them, so one
             # vjp with M cotangents gives (1, M, P), not a (copies, M, P) array to be summed afterwards.
@@ -89,6 +101,11 @@ class MultiAgentSetting:
             weights = step_weights.reshape(n_samples, self.n_agents).T[None]  # (1, M, n × B)
             obs = obs.reshape(1, n_samples, *obs.shape[2:])
             actions = actions.reshape(1, n_samples, *actions.shape[2:])
+            if importance:  # the samples interleave the copies: episode (copy b, i) is id i·B + b
+                copies = np.arange(self.n_copies)[None, :]
+                episode = np.where(ids >= 0, ids * self.n_copies + copies, -1).reshape(1, n_samples)
+                terms = importance_terms(losses.reshape(n_samples, self.n_agents).T[None],
+                                         amounts.reshape(n_samples, self.n_agents).T[None], episode, buffer.device)
         owner = np.broadcast_to(np.arange(self.n_agents), weights.shape[:2]).copy()
         device = buffer.device
         return LearnerBatch(
@@ -99,4 +116,5 @@ class MultiAgentSetting:
             n_episodes=n_episodes,
             per_episode=per_episode,
             mean_return=mean_return,
+            importance=terms if importance else None,
         )

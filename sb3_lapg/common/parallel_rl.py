@@ -11,11 +11,13 @@ from sb3_lapg.common.batch import (
     EpisodeSlots,
     LearnerBatch,
     actions_for_log_prob,
+    importance_terms,
     map_obs,
     mean_episode_returns,
 )
 from sb3_lapg.common.estimators import (
     Estimator,
+    discounted_losses,
     episode_ids,
     score_weights,
     subtract_baseline,
@@ -46,18 +48,22 @@ class ParallelSetting:
         per_episode: bool,
         baseline: str = "none",
         state_values: np.ndarray | None = None,
+        importance: bool = False,
     ) -> LearnerBatch:
         """The batch of one iteration.
 
         :param baseline: ``"none"``, ``"leave_one_out"`` or ``"critic"`` (then ``state_values`` is V_m(s_t) per step
             and sub-env, ``(n_steps, n_envs)``).
+        :param importance: also build the :class:`~sb3_lapg.common.batch.ImportanceTerms` (same-sample innovation).
         """
         ids, n_episodes = episode_ids(buffer.episode_starts, last_dones)
-        step_weights = score_weights(-buffer.rewards, ids, gamma, estimator)  # loss ℓ = −reward
+        raw_weights = score_weights(-buffer.rewards, ids, gamma, estimator)  # loss ℓ = −reward
+        step_weights = raw_weights
         if baseline == "leave_one_out":
             step_weights = subtract_baseline(step_weights, ids)
         elif baseline == "critic":
             step_weights = subtract_state_baseline(step_weights, ids, state_values, gamma)
+        losses = discounted_losses(-buffer.rewards, ids, gamma) if importance else None
         returns = mean_episode_returns(buffer.rewards, ids, n_episodes)
         device = buffer.device
         actions = actions_for_log_prob(buffer.actions, buffer.action_space, "cpu").numpy()
@@ -67,11 +73,18 @@ class ParallelSetting:
             owner = slots.column[:, None]
             observations = map_obs(buffer.observations, slots.gather)
             actions = slots.gather(actions)
+            if importance:
+                terms = importance_terms(slots.gather(losses)[:, None, :] * slots.mask[:, None, :],
+                                         slots.gather(raw_weights - step_weights)[:, None, :] * slots.mask[:, None, :],
+                                         np.where(slots.mask, 0, -1), device)
         else:
             weights = step_weights.T[:, None, :]
             owner = np.arange(self.n_learners)[:, None]
             observations = map_obs(buffer.observations, lambda a: np.swapaxes(a, 0, 1))
             actions = np.swapaxes(actions, 0, 1)
+            if importance:
+                terms = importance_terms(losses.T[:, None, :], (raw_weights - step_weights).T[:, None, :], ids.T,
+                                         device)
         return LearnerBatch(
             observations=map_obs(observations, lambda a: th.as_tensor(a, device=device)),
             actions=th.as_tensor(actions, device=device),
@@ -80,4 +93,5 @@ class ParallelSetting:
             n_episodes=n_episodes,
             per_episode=per_episode,
             mean_return=float(returns.mean()),
+            importance=terms if importance else None,
         )

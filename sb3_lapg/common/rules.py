@@ -18,6 +18,9 @@ from sb3_lapg.validation import check_choice, check_int, check_real, short
 
 #: the movement term of eq. (15): the optimizer's θ differences, or the plain gradient steps α∇̂
 MOVEMENTS = ("step", "gradient")
+#: the point ∇̂_m(θ^k) is compared with: the stale upload ∇̂_m(θ̂_m) (eq. (15)), or the importance-weighted gradient
+#: of the same batch at θ̂_m (LASG's same-sample rule)
+INNOVATIONS = ("stale", "same_sample")
 
 
 @dataclass
@@ -61,7 +64,9 @@ class CommunicationRule(ABC):
         """The upload decision of the learners whose rows are given.
 
         :param fresh: ``(K, P)`` ∇̂_m(θ^k) of K learners.
-        :param lagged: ``(K, P)`` their last uploads ∇̂_m(θ̂_m^{k−1}).
+        :param lagged: ``(K, P)`` the point each fresh gradient is compared with: their last uploads ∇̂_m(θ̂_m^{k−1})
+            (eq. (15)) or, for the same-sample innovation, ∇̂_m^IS(θ̂_m) of the current batch. It is not what is
+            uploaded: that stays ∇̂_m(θ^k) − ∇̂_m(θ̂_m), so the controller's aggregate is the same.
         :param learning_rate: α^k, as broadcast by the controller.
         :param sigma2: ``(K,)`` σ²_m as the rule uses it.
         :param first_iteration: k = 1 of Algorithm 2, where every learner uploads.
@@ -213,3 +218,19 @@ def validate_rule_args(D: int, xi: float | None, sigma2: float | str, sigma2_coe
         except ValueError:
             raise ValueError(f"sigma2={short(sigma2)} is invalid: it must be 'batch' or a finite number >= 0") from None
     check_real("sigma2_coef", sigma2_coef, low=0.0)
+
+
+def validate_innovation(innovation: str, is_clip: float | None) -> tuple[str, float | None]:
+    """``(innovation, is_clip)`` checked: ``innovation`` one of :data:`INNOVATIONS`; ``is_clip`` ``None`` or a
+    number ≥ 1 (``inf``: no truncation), and only with ``innovation="same_sample"``."""
+    check_choice("innovation", innovation, INNOVATIONS)
+    if is_clip is None:
+        return innovation, None
+    if isinstance(is_clip, (bool, np.bool_)) or not isinstance(is_clip, (int, float, np.integer, np.floating)) or (
+            np.isnan(is_clip) or is_clip < 1):
+        raise ValueError(f"is_clip={short(is_clip)} is invalid: it must be None or a number >= 1 (inf: no "
+                         "truncation), the bound c of the importance ratios min(ρ, c)")
+    if innovation != "same_sample":
+        raise ValueError(f"is_clip={short(is_clip)} applies only with innovation='same_sample' (got "
+                         f"innovation={innovation!r}); drop is_clip")
+    return innovation, float(is_clip)

@@ -11,7 +11,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
 from sb3_lapg.common.estimators import Estimator
-from sb3_lapg.common.rules import MOVEMENTS, LAPGCondition, validate_rule_args
+from sb3_lapg.common.rules import MOVEMENTS, LAPGCondition, validate_innovation, validate_rule_args
 from sb3_lapg.validation import check_choice, check_int
 
 
@@ -63,6 +63,22 @@ class LAPG(AggregatedPolicyGradient):
         the derivation, Δθ = −α∇̂). Not in the paper as an option
     :param max_staleness: D̄, a bound on staleness (the clock rule of LAQ/LASG): a learner that has been silent for
         D̄ iterations uploads whatever its innovation. ``None`` (default): no bound, the paper's rule
+    :param innovation: what ∇̂_m(θ^k) is compared with in the test of eq. (15). ``"stale"`` (default, the paper's):
+        ∇̂_m(θ̂_m), the gradient learner m last uploaded, computed on an older batch. ``"same_sample"`` (the
+        policy-gradient analogue of LASG's same-sample rule, not in the paper): ∇̂_m^IS(θ̂_m), the gradient at θ̂_m
+        (the parameters at m's last upload, which m knows) estimated from the current batch with importance
+        weights ρ_{0:t} = Π_{τ≤t} π(a_τ|s_τ; θ̂_m)/π(a_τ|s_τ; θ^k) (G(PO)MDP: per decision; REINFORCE: the whole
+        episode's), so the two gradients share the batch's sampling noise, which largely cancels in
+        ‖∇̂_m(θ^k) − ∇̂_m^IS(θ̂_m)‖². Only the test changes: the upload is still δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m),
+        so the controller's aggregate, the messages and their sizes are those of ``"stale"``. It costs one batched
+        vjp (and two forward passes) per iteration over the learners' parameter sets; no extra samples. A
+        baseline enters as −ρ_{0:τ} b_τ (G(PO)MDP) or inside the whole-episode weight (REINFORCE), and keeps the
+        estimate unbiased; in the multi-agent setting learner m's ratios are those of the joint policy. The logged
+        ``train/innovation_sq`` is then the same-sample quantity
+    :param is_clip: with ``innovation="same_sample"``: c ≥ 1, the truncation min(ρ_{0:t}, c) of the importance
+        ratios (as truncated SVRPG-style estimators do), which bounds the variance at the price of a bias (measured
+        against enumeration in ``tests/test_same_sample.py``). ``None`` (default) or ``inf``: no truncation,
+        unbiased
     :param setting: ``"auto"`` (multi-agent for an agent-grouped VecEnv, else parallel), ``"parallel"`` or
         ``"multi_agent"``
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
@@ -96,6 +112,8 @@ class LAPG(AggregatedPolicyGradient):
         sigma2_coef: float = 6.0,
         movement: str = "step",
         max_staleness: int | None = None,
+        innovation: str = "stale",
+        is_clip: float | None = None,
         setting: str = "auto",
         n_envs: int | None = None,
         n_episodes: int | None = None,
@@ -114,6 +132,7 @@ class LAPG(AggregatedPolicyGradient):
         self.sigma2_coef = sigma2_coef
         self.movement = check_choice("movement", movement, MOVEMENTS)
         self.max_staleness = None if max_staleness is None else check_int("max_staleness", max_staleness, 1)
+        self.innovation, self.is_clip = validate_innovation(innovation, is_clip)
         super().__init__(
             policy,
             env,

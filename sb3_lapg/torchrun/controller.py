@@ -93,6 +93,15 @@ class Controller:
         """The controller's ∇̂_m(θ̂_m) of learner m (sent on a resync)."""
         return self.model.lagged_gradient(learner)
 
+    @property
+    def same_sample(self) -> bool:
+        """Whether the rule uses the same-sample innovation: a resync then also sends θ̂_m (an ANCHOR message)."""
+        return self.model.innovation == "same_sample"
+
+    def anchor(self, learner: int) -> th.Tensor:
+        """θ̂_m of learner m, the θ^k of its last applied upload (sent on a resync with the same-sample innovation)."""
+        return self.model.anchor_parameter(learner)
+
     def update(self, header: Header, reports: dict[int, Report], innovations: dict[int, th.Tensor]) -> IterationResult:
         """Iteration k at the controller, given the learners that answered and the innovations of those in M^k."""
         model, n = self.model, self.config.n_learners

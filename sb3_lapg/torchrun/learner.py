@@ -44,11 +44,13 @@ def _torch_rng(seed: int) -> Iterator[None]:
 
 
 class LearnerStep:
-    """Learner m: its own environment and policy copy, and ∇̂_m(θ̂_m), the last gradient it uploaded.
+    """Learner m: its own environment and policy copy, ∇̂_m(θ̂_m), the last gradient it uploaded, and θ̂_m, the
+    parameters it uploaded at (used by the same-sample innovation).
 
     :meth:`step` is one iteration of Algorithm 2 at the learner: sample N·T steps under θ^k, compute
     ∇̂_m = ∇̂_{N,T} L_m(θ^k) (eq. (9)) with the algorithm's own estimator, evaluate the LAPG condition (eq. (15))
     locally with the broadcast α and ‖θ^{k+1−d} − θ^{k−d}‖², and return δ∇_m^k = ∇̂_m − ∇̂_m(θ̂_m) when it holds.
+    With ``innovation="same_sample"`` the test compares ∇̂_m with ∇̂_m^IS(θ̂_m) of the same rollout instead.
 
     :param config: the run configuration.
     :param learner: m, 0-based (process rank m + 1).
@@ -65,6 +67,7 @@ class LearnerStep:
         self.rule = self.model.make_rule(config.n_learners)
         self.n_params = self.model.n_params
         self.lagged = th.zeros(self.n_params, device=self.model.device)
+        self.anchor = th.zeros(self.n_params, device=self.model.device)
         self.record = record
         self.rollouts: list[Rollout] = []
 
@@ -73,9 +76,24 @@ class LearnerStep:
         """Size of the rule state in a HEADER."""
         return self.rule.state_size
 
-    def resync(self, lagged: th.Tensor) -> None:
-        """Replace ∇̂_m(θ̂_m) by the controller's copy (after a restart or a missed iteration)."""
+    @property
+    def same_sample(self) -> bool:
+        """Whether the rule uses the same-sample innovation (then a resync also carries θ̂_m)."""
+        return self.model.innovation == "same_sample"
+
+    def resync(self, lagged: th.Tensor, anchor: th.Tensor | None = None) -> None:
+        """Replace ∇̂_m(θ̂_m) (and, for the same-sample innovation, θ̂_m) by the controller's copies (after a restart
+        or a missed iteration). Raises ``ValueError`` on a vector of the wrong shape or with non-finite values."""
+        received = {"lagged gradient": lagged} if anchor is None else {"lagged gradient": lagged, "θ̂_m": anchor}
+        if self.same_sample and anchor is None:
+            raise ValueError(f"learner {self.learner}: a resync with innovation='same_sample' needs θ̂_m")
+        for what, vector in received.items():
+            if tuple(vector.shape) != (self.n_params,) or not bool(th.isfinite(vector).all()):
+                raise ValueError(f"learner {self.learner}: the resync's {what} must be a finite vector of shape "
+                                 f"({self.n_params},); got shape {tuple(vector.shape)}")
         self.lagged = lagged.to(self.model.device).clone()
+        if anchor is not None:
+            self.anchor = anchor.to(self.model.device, self.anchor.dtype).clone()
 
     def step(self, header: Header) -> tuple[Report, th.Tensor | None]:
         """One iteration k: the report, and δ∇_m^k when learner m uploads (else ``None``)."""
@@ -90,18 +108,23 @@ class LearnerStep:
         if self.record:
             self.rollouts.append(Rollout(buffer.observations.copy(), buffer.actions.copy(), buffer.rewards.copy(),
                                          buffer.episode_starts.copy(), model.rollout_last_dones))
+        first = bool(header.flags & FLAG_FORCE_UPLOAD)
+        same_sample = self.same_sample and not first
         try:
-            own = model.learner_step()  # this learner's ∇̂_m (1, P): the same code as train()
+            # this learner's ∇̂_m (1, P), and ∇̂_m^IS(θ̂_m) for the same-sample innovation: the same code as train()
+            own = model.learner_step(anchors=self.anchor[None] if same_sample else None)
         except NonFiniteError as error:
             raise NonFiniteError(error.what, header.iteration, self.learner) from None
-        decision = self.rule.decide(own.fresh, self.lagged[None], header.learning_rate, own.sigma2,
-                                    first_iteration=bool(header.flags & FLAG_FORCE_UPLOAD), learners=[self.learner])
+        compared = own.reference if same_sample else self.lagged[None]
+        decision = self.rule.decide(own.fresh, compared, header.learning_rate, own.sigma2, first_iteration=first,
+                                    learners=[self.learner])
         uploaded = bool(decision.uploaded[0])
         innovation = None
         if uploaded:
             innovation = own.fresh[0] - self.lagged
             # the controller adds δ∇_m to its copy; doing the same here keeps both copies bit-identical
             self.lagged = self.lagged + innovation
+            self.anchor = model.parameter_vector().to(self.anchor.dtype)  # θ̂_m = θ^k, as the controller records
         report = Report(header.iteration, uploaded, int(model.n_steps), float(own.batch.mean_return),
                         float(decision.innovation_sq[0]), float(decision.threshold[0]))
         return report, innovation

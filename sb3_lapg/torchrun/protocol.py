@@ -8,6 +8,8 @@ message     direction       content                                             
 HEADER      controller → m  k, flags, α, the rule's state (LAPG: the D recent        8 · (3 + R) + 4 · P
                             ‖θ^{k+1−d} − θ^{k−d}‖²), then θ^k
 LAGGED      controller → m  only with ``FLAG_RESYNC``: the controller's ∇̂_m(θ̂_m)     4 · P
+ANCHOR      controller → m  after LAGGED, only with ``innovation="same_sample"``:    4 · P
+                            θ̂_m, the θ^k of m's last applied upload
 REPORT      m → controller  k, the "I upload" flag, timesteps, mean return,         48
                             ‖δ∇_m^k‖² and the trigger's right-hand side
 PAYLOAD     m → controller  only when m uploads: the innovation δ∇_m^k              4 · P
@@ -37,9 +39,11 @@ TAG_HEADER = 1
 TAG_LAGGED = 2
 TAG_REPORT = 3
 TAG_PAYLOAD = 4
+TAG_ANCHOR = 5
 
 FLAG_FORCE_UPLOAD = 1  # k = 1 of Algorithm 2: every learner uploads
-FLAG_RESYNC = 2  # a LAGGED message follows: the learner's copy of ∇̂_m(θ̂_m) is replaced by the controller's
+FLAG_RESYNC = 2  # a LAGGED (and, same-sample innovation, an ANCHOR) message follows: the learner's ∇̂_m(θ̂_m)
+#                 (and θ̂_m) are replaced by the controller's
 FLAG_STOP = 4  # training is over: the learner exits
 _ALL_FLAGS = FLAG_FORCE_UPLOAD | FLAG_RESYNC | FLAG_STOP
 #: iterations are float64 fields on the wire: integers up to 2**53 are exact
@@ -96,7 +100,7 @@ def header_nbytes(n_params: int, rule_size: int, dtype: th.dtype = th.float32) -
 
 
 def vector_nbytes(n_params: int, dtype: th.dtype = th.float32) -> int:
-    """Bytes of a LAGGED or PAYLOAD message."""
+    """Bytes of a LAGGED, ANCHOR or PAYLOAD message."""
     return n_params * _itemsize(dtype)
 
 
@@ -194,7 +198,8 @@ class Wire:
         return self.auth.seal(pack_header(header), TAG_HEADER, 0, receiver, header.iteration)
 
     def seal_vector(self, vector: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
-        """A LAGGED (``kind=TAG_LAGGED``) or PAYLOAD (``TAG_PAYLOAD``) message of iteration k."""
+        """A LAGGED (``kind=TAG_LAGGED``), ANCHOR (``TAG_ANCHOR``) or PAYLOAD (``TAG_PAYLOAD``) message of
+        iteration k."""
         return self.auth.seal(as_bytes(vector), kind, sender, receiver, iteration)
 
     def seal_report(self, report: Report, sender: int) -> th.Tensor:
@@ -221,8 +226,8 @@ class Wire:
         return header
 
     def open_vector(self, message: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
-        """The finite ``(P,)`` vector of a LAGGED or PAYLOAD message of iteration k."""
-        what = "PAYLOAD" if kind == TAG_PAYLOAD else "LAGGED"
+        """The finite ``(P,)`` vector of a LAGGED, ANCHOR or PAYLOAD message of iteration k."""
+        what = {TAG_PAYLOAD: "PAYLOAD", TAG_ANCHOR: "ANCHOR"}.get(kind, "LAGGED")
         message = self._body(message, self.vector_nbytes, what)
         vector = self.auth.open(message, kind, sender, receiver, iteration).clone().view(self.dtype)
         if not bool(th.isfinite(vector).all()):

@@ -3,7 +3,8 @@ single-process simulation that drives the same :class:`Controller` and :class:`L
 
 Controller, iteration k (learners it considers *in*):
 
-1. HEADER (θ^k, α, the rule's state) to every *in* learner, followed by LAGGED when that learner must resync.
+1. HEADER (θ^k, α, the rule's state) to every *in* learner, followed by LAGGED when that learner must resync (and
+   ANCHOR, θ̂_m, when the rule uses the same-sample innovation).
 2. Wait until every *in* learner's REPORT for k, and the PAYLOAD of each that uploads, has arrived, or until
    ``learner_timeout_s`` has passed. A learner that did not answer in time is *out*: its lagged gradient
    ∇̂_m(θ̂_m) is used unchanged (it is treated as not uploading), it gets no further HEADERs, and it must resync.
@@ -47,6 +48,7 @@ from sb3_lapg.torchrun.protocol import (
     FLAG_FORCE_UPLOAD,
     FLAG_RESYNC,
     FLAG_STOP,
+    TAG_ANCHOR,
     TAG_HEADER,
     TAG_LAGGED,
     TAG_PAYLOAD,
@@ -220,6 +222,8 @@ class ControllerLoop:
             else:
                 self._send(m, self.wire.seal_header(header.with_flags(FLAG_RESYNC), ch.rank), TAG_HEADER)
                 self._send(m, self.wire.seal_vector(self.ctrl.lagged(m), TAG_LAGGED, 0, ch.rank, k), TAG_LAGGED)
+                if self.ctrl.same_sample:
+                    self._send(m, self.wire.seal_vector(self.ctrl.anchor(m), TAG_ANCHOR, 0, ch.rank, k), TAG_ANCHOR)
                 ch.synced = True
             # an upload is forced at k = 1 and, with a staleness bound, for a learner silent for D̄ iterations
             forced = bool(header.flags & FLAG_FORCE_UPLOAD) or bool(self.ctrl.model.rule.forced(np.array([m]))[0])
@@ -410,7 +414,13 @@ class LearnerLoop:
                 raw = self._await(lagged_pending, "LAGGED")
                 k = header.iteration
                 lagged = self._open(lambda raw=raw, k=k: wire.open_vector(raw, TAG_LAGGED, 0, self.rank, k), "LAGGED")
-                self.step.resync(lagged)
+                anchor = None
+                if self.step.same_sample:
+                    anchor_pending = self.transport.recv(receive_buffer(wire.vector_nbytes), 0, TAG_ANCHOR)
+                    raw = self._await(anchor_pending, "ANCHOR")
+                    anchor = self._open(lambda raw=raw, k=k: wire.open_vector(raw, TAG_ANCHOR, 0, self.rank, k),
+                                        "ANCHOR")
+                self.step.resync(lagged, anchor)
             # post the next receive before the rollout, so the controller's next HEADER is taken at once
             pending = self._post_header()
             report, innovation = self.step.step(header)
@@ -493,7 +503,11 @@ class SimulatedLinks:
                                                     rank))
             if not self.synced[m]:
                 lagged = carry("down", wire.seal_vector(self.ctrl.lagged(m), TAG_LAGGED, 0, rank, k))
-                learner.resync(wire.open_vector(lagged, TAG_LAGGED, 0, rank, k))
+                anchor = None
+                if self.ctrl.same_sample:
+                    sealed_anchor = carry("down", wire.seal_vector(self.ctrl.anchor(m), TAG_ANCHOR, 0, rank, k))
+                    anchor = wire.open_vector(sealed_anchor, TAG_ANCHOR, 0, rank, k)
+                learner.resync(wire.open_vector(lagged, TAG_LAGGED, 0, rank, k), anchor)
                 self.synced[m] = True
             report, innovation = learner.step(wire.open_header(sealed, rank))
             reports[m] = wire.open_report(carry("up", wire.seal_report(report, rank)), rank)
