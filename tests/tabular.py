@@ -98,3 +98,62 @@ def exact_state_values(weight: th.Tensor, bias: th.Tensor, gamma: float) -> np.n
         totals[states[0]] += p * losses.sum()
         masses[states[0]] += p
     return totals / masses
+
+
+def _pi(weight: th.Tensor, bias: th.Tensor) -> np.ndarray:
+    return th.softmax(weight.detach().double().T + bias.detach().double(), dim=1).numpy()  # (S, A)
+
+
+def exact_mean_weights(weight: th.Tensor, bias: th.Tensor, gamma: float, estimator: str,
+                       scale: float = 1.0) -> np.ndarray:
+    """E[w_j] under π(·; θ) of the ordinary weight at step j ``(HORIZON,)``: the fixed baseline that the
+    leave-one-out baseline (the mean of the other episodes' weights at j) estimates."""
+    pi = _pi(weight, bias)
+    mean = np.zeros(HORIZON)
+    for states, actions, p_env in trajectories():
+        p = p_env * np.prod([pi[s, a] for s, a in zip(states, actions, strict=True)])
+        losses = -scale * gamma ** np.arange(HORIZON) * np.array([R[s, a] for s, a in zip(states, actions,
+                                                                                          strict=True)])
+        w = np.cumsum(losses[::-1])[::-1] if estimator == "gpomdp" else np.full(HORIZON, losses.sum())
+        mean += p * w
+    return mean
+
+
+def exact_importance_moments(behaviour: tuple[th.Tensor, th.Tensor], target: tuple[th.Tensor, th.Tensor],
+                             gamma: float, estimator: str, clip: float | None = None, scale: float = 1.0,
+                             state_values: np.ndarray | None = None, step_baseline: np.ndarray | None = None):
+    """Exact mean and per-coordinate variance of ONE episode's importance-weighted estimate of ∇L(θ̂), the episode
+    sampled under θ^k (``behaviour``) and the score taken at θ̂ (``target``), by enumeration.
+
+    ρ_t = Π_{τ≤t} π̂(a_τ|s_τ)/π_k(a_τ|s_τ), truncated to min(ρ_t, clip). G(PO)MDP's weight at τ is
+    Σ_{t≥τ} ρ_t γ^t ℓ_t − ρ_τ b_τ, REINFORCE's ρ_{H−1} (Σ_t γ^t ℓ_t − b_τ), with ℓ = −scale·r and b_τ either
+    γ^τ V(s_τ) (``state_values``, already scaled) or a fixed per-step baseline (``step_baseline``).
+    """
+    pi_k = _pi(*behaviour)
+    weight = target[0].detach().double().requires_grad_(True)
+    bias = target[1].detach().double().requires_grad_(True)
+    log_pi = th.log_softmax(weight.T + bias, dim=1)
+    pi_hat = log_pi.detach().exp().numpy()
+    discount = gamma ** np.arange(HORIZON)
+    mean, second = 0.0, 0.0
+    for states, actions, p_env in trajectories():
+        pairs = list(zip(states, actions, strict=True))
+        p = p_env * np.prod([pi_k[s, a] for s, a in pairs])
+        rho = np.cumprod([pi_hat[s, a] / pi_k[s, a] for s, a in pairs])
+        if clip is not None:
+            rho = np.minimum(rho, clip)
+        losses = -scale * discount * np.array([R[s, a] for s, a in pairs])
+        b = np.zeros(HORIZON)
+        if state_values is not None:
+            b = discount * np.asarray(state_values)[list(states)]
+        elif step_baseline is not None:
+            b = np.asarray(step_baseline, dtype=np.float64)
+        if estimator == "gpomdp":
+            coef = np.cumsum((rho * losses)[::-1])[::-1] - rho * b
+        else:
+            coef = rho[-1] * (losses.sum() - b)
+        logp = th.stack([log_pi[s, a] for s, a in pairs])
+        g = th.autograd.grad((th.as_tensor(coef) * logp).sum(), [weight, bias], retain_graph=True)
+        g = th.cat([x.reshape(-1) for x in g])
+        mean, second = mean + p * g, second + p * g**2
+    return mean.detach(), (second - mean**2).detach()
