@@ -31,6 +31,8 @@ N_STEPS = 64
 ITERATIONS = 6
 # xi = 1 makes the trigger bite within a few iterations (uploads and skips both occur): see test assertions
 LAPG_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
+# the same-sample innovation is smaller (the batch's noise cancels): xi = 0.1 makes it both upload and skip
+SAME_SAMPLE_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample", "is_clip=5"]
 RUN_TIMEOUT_S = 90
 
 
@@ -63,8 +65,8 @@ def torchrun(args: list[str], cwd: Path, *launcher: str, timeout: float = RUN_TI
     return subprocess.CompletedProcess(command, proc.returncode, out, err)
 
 
-def load(logdir: Path) -> AggregatedPolicyGradient:
-    config = config_for("lapg", logdir)
+def load(logdir: Path, hp: list[str] | None = None) -> AggregatedPolicyGradient:
+    config = config_for("lapg", logdir, hp=hp)
     return Controller(config, str(logdir / CHECKPOINT)).model
 
 
@@ -81,6 +83,16 @@ def lapg_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     assert done.returncode == 0, done.stderr[-3000:]
     simulate(config_for("lapg", root / "sim"))
     return {"dist": root / "dist", "sim": root / "sim", "stdout": done.stdout}
+
+
+@pytest.fixture(scope="module")
+def same_sample_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """LAPG with innovation=same_sample, distributed and simulated."""
+    root = tmp_path_factory.mktemp("same_sample")
+    done = torchrun(run_args("lapg", root / "dist", hp=SAME_SAMPLE_HP), root)
+    assert done.returncode == 0, done.stderr[-3000:]
+    simulate(config_for("lapg", root / "sim", hp=SAME_SAMPLE_HP))
+    return {"dist": root / "dist", "sim": root / "sim"}
 
 
 @pytest.fixture(scope="module")
@@ -115,6 +127,24 @@ def test_distributed_run_equals_simulation(lapg_runs: dict[str, Path]) -> None:
     config = config_for("lapg", lapg_runs["sim"])
     fresh = build_model(config, SpacesVecEnv(M, *probe_spaces(config)))
     assert not th.equal(fresh.parameter_vector(), dist_model.parameter_vector())
+
+
+def test_same_sample_distributed_run_equals_simulation(same_sample_runs: dict[str, Path]) -> None:
+    """innovation=same_sample over torch.distributed: the same decisions, bit-identical θ, lagged gradients and
+    θ̂_m as the simulation; the traffic is that of the stale rule (no extra communication)."""
+    dist_rows, sim_rows = (read_rows(same_sample_runs[key] / "traffic.csv") for key in ("dist", "sim"))
+    pattern = masks(dist_rows)
+    assert pattern == masks(sim_rows) and pattern[0] == "1" * M
+    assert any(p != "1" * M for p in pattern[1:]) and any(p != "0" * M for p in pattern[1:]), pattern
+    dist_model, sim_model = (load(same_sample_runs[key], SAME_SAMPLE_HP) for key in ("dist", "sim"))
+    assert dist_model.innovation == "same_sample" and dist_model.is_clip == 5.0
+    assert th.equal(dist_model.parameter_vector(), sim_model.parameter_vector())
+    assert th.equal(dist_model.lagged_gradients, sim_model.lagged_gradients)
+    assert th.equal(dist_model.anchor_parameters, sim_model.anchor_parameters)
+    np.testing.assert_array_equal(dist_model.communication.uploads, sim_model.communication.uploads)
+    p = dist_model.n_params
+    down, up = _expected_bytes(dist_rows, p, rule_size=dist_model.D)
+    assert [int(r["bytes_down"]) for r in dist_rows] == down and [int(r["bytes_up"]) for r in dist_rows] == up
 
 
 def test_only_the_controller_writes_the_run_directory(lapg_runs: dict[str, Path]) -> None:
@@ -152,6 +182,8 @@ def _replay(config, rollouts: list[list], initial_theta: th.Tensor) -> LAPG:
     ("lapg", [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0", "sigma2=batch", "sigma2_coef=1"]),
     ("distpg", [f"n_steps={N_STEPS}", "learning_rate=0.002"]),
     ("lapg", [*LAPG_HP, "baseline=true"]),
+    ("lapg", SAME_SAMPLE_HP),
+    ("lapg", [*SAME_SAMPLE_HP, "baseline=true", "estimator=reinforce", "max_staleness=3"]),
 ])
 def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: list[str]) -> None:
     """Given the learners' rollouts, the distributed code's decisions and θ are those of LAPG/DistPG.train()."""
@@ -170,21 +202,30 @@ def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: l
     np.testing.assert_allclose(ours.rule.step_history if algo == "lapg" else 0,
                                single.rule.step_history if algo == "lapg" else 0, rtol=1e-5)
     assert not th.equal(ours.parameter_vector(), initial)
+    # θ̂_m: the controller's record, the learners' own copies and train()'s agree
+    th.testing.assert_close(ours.anchor_parameters, single.anchor_parameters, rtol=1e-5, atol=1e-6)
+    for m, learner in enumerate(sim.learners):
+        assert th.equal(learner.anchor, ours.anchor_parameters[m])
 
 
-def test_simulated_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
+@pytest.mark.parametrize("hp", [LAPG_HP, SAME_SAMPLE_HP], ids=["stale", "same_sample"])
+def test_simulated_resume_equals_uninterrupted_run(tmp_path: Path, hp: list[str]) -> None:
     """A checkpoint holds everything: stop after 3 iterations, resume, and end exactly where a straight run ends."""
-    straight = simulate(config_for("lapg", tmp_path / "straight"))
-    simulate(config_for("lapg", tmp_path / "resumed"), stop_after=3)
+    straight = simulate(config_for("lapg", tmp_path / "straight", hp=hp))
+    simulate(config_for("lapg", tmp_path / "resumed", hp=hp), stop_after=3)
     assert len(read_rows(tmp_path / "resumed" / "traffic.csv")) == 3
-    resumed = simulate(config_for("lapg", tmp_path / "resumed", resume=True))
+    resumed = simulate(config_for("lapg", tmp_path / "resumed", hp=hp, resume=True))
     assert len(resumed.results) == ITERATIONS - 3
     assert th.equal(resumed.controller.model.parameter_vector(), straight.controller.model.parameter_vector())
     rows = read_rows(tmp_path / "resumed" / "traffic.csv")
     assert masks(rows) == masks(read_rows(tmp_path / "straight" / "traffic.csv"))
     # the resumed learners start with the controller's lagged gradients: one LAGGED message each, at iteration 4
+    # (and, with the same-sample innovation, one ANCHOR with θ̂_m)
     p = resumed.controller.n_params
-    assert int(rows[3]["bytes_down"]) - int(rows[4]["bytes_down"]) == M * vector_nbytes(p)
+    vectors = 2 if "innovation=same_sample" in hp else 1
+    assert int(rows[3]["bytes_down"]) - int(rows[4]["bytes_down"]) == M * vectors * vector_nbytes(p)
+    for m, learner in enumerate(resumed.learners):
+        assert th.equal(learner.anchor, straight.learners[m].anchor)
 
 
 # --------------------------------------------------------------------------------------------- traffic
