@@ -40,7 +40,7 @@ from sb3_lapg.torchrun.protocol import (
     vector_nbytes,
 )
 from sb3_lapg.torchrun.runlog import RunLog, read_rows
-from sb3_lapg.torchrun.runner import ControllerLoop, LearnerExit, LearnerLoop
+from sb3_lapg.torchrun.runner import ControllerLoop, LearnerExit, LearnerLoop, open_controller
 from sb3_lapg.torchrun.transport import PeerLost, Pending, Traffic
 from tests.rogue_rank import MODES, RogueTransport
 
@@ -162,7 +162,7 @@ def run_in_memory(config, rogue: dict[int, str], auth: MessageAuth | None = None
 def _run_in_memory(config, rogue: dict[int, str], auth: MessageAuth | None,
                    learner_auth: dict[int, MessageAuth] | None, exits: list[Any]) -> tuple[Controller, list[Any]]:
     network = MemoryNetwork()
-    ctrl = Controller(config)
+    ctrl = open_controller(config)  # a fresh controller, or the checkpoint's with config.resume
     exits[:] = [None] * config.n_learners
     threads = []
     for m in range(config.n_learners):
@@ -181,7 +181,7 @@ def _run_in_memory(config, rogue: dict[int, str], auth: MessageAuth | None,
         threads.append(threading.Thread(target=play, daemon=True))
     for thread in threads:
         thread.start()
-    log = RunLog(config.logdir, 0, ["csv"])
+    log = RunLog(config.logdir, ctrl.iterations_done, ["csv"])
     ctrl.model.set_logger(log.logger)
     try:
         ControllerLoop(config, ctrl, network.transport(0), log, auth).run()
@@ -465,3 +465,46 @@ def test_uploads_forced_by_the_staleness_bound_pass_the_controllers_checks(tmp_p
     assert_same_state(ctrl.model, reference.controller.model)
     uploads = ctrl.model.communication.uploads
     assert uploads[0].all() and uploads[3].all() and not uploads[[1, 2, 4]].any(), uploads  # forced at k = 4
+
+
+def test_same_sample_resume_over_the_real_loops_resends_the_anchors(tmp_path: Path,
+                                                                    capfd: pytest.CaptureFixture[str]) -> None:
+    """innovation=same_sample, resumed from a checkpoint over the real controller and learner loops (with a secret):
+    every learner resyncs with a LAGGED and an ANCHOR message (θ̂_m), and the run ends exactly where an
+    uninterrupted simulation ends."""
+    hp = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample"]
+    straight = simulate(config_for(tmp_path / "straight", hp=hp, algo="lapg"))
+    simulate(config_for(tmp_path / "run", hp=hp, algo="lapg"), stop_after=3)
+    auth = MessageAuth(SECRET)
+    ctrl, exits = run_in_memory(config_for(tmp_path / "run", hp=hp, algo="lapg", resume=True), {}, auth)
+    assert "sent an invalid" not in capfd.readouterr().err and exits == [0, 0]
+    assert_same_state(ctrl.model, straight.controller.model)
+    assert th.equal(ctrl.model.anchor_parameters, straight.controller.model.anchor_parameters)
+    uploads = ctrl.model.communication.uploads
+    assert uploads[3:].any() and not uploads[3:].all(), uploads
+    rows = read_rows(tmp_path / "run" / "traffic.csv")
+    p = ctrl.n_params
+    # iteration 4 carries, per learner, a LAGGED and an ANCHOR more than iteration 5
+    assert int(rows[3]["bytes_down"]) - int(rows[4]["bytes_down"]) == 2 * 2 * (vector_nbytes(p) + TAG_NBYTES)
+    # the learners tested against ∇̂_m^IS at the right θ̂_m: their reported ‖·‖² are those of the straight run
+    resumed = read_rows(tmp_path / "run" / "sb3_resumed_at_3" / "progress.csv")
+    reference = read_rows(tmp_path / "straight" / "sb3" / "progress.csv")[3:]
+    for m in range(2):
+        key = f"train/learner_{m}/innovation_sq"
+        assert [r[key] for r in resumed] == [r[key] for r in reference]
+
+
+def test_learner_resync_checks_what_it_receives(tmp_path: Path) -> None:
+    """A resync's vectors must be finite of shape (P,), and the same-sample innovation needs θ̂_m with it."""
+    hp = [f"n_steps={N_STEPS}", "innovation=same_sample"]
+    step = LearnerStep(config_for(tmp_path, hp=hp, algo="lapg"), 0)
+    p = step.n_params
+    with pytest.raises(ValueError, match="needs θ̂_m"):
+        step.resync(th.zeros(p))
+    with pytest.raises(ValueError, match="θ̂_m must be a finite vector of shape"):
+        step.resync(th.zeros(p), th.full((p,), float("nan")))
+    with pytest.raises(ValueError, match="lagged gradient must be a finite vector of shape"):
+        step.resync(th.zeros(p + 1), th.zeros(p))
+    anchor = th.arange(p, dtype=th.float32)
+    step.resync(th.ones(p), anchor)
+    assert th.equal(step.anchor, anchor) and th.equal(step.lagged, th.ones(p))
