@@ -3,7 +3,8 @@ single-process simulation that drives the same :class:`Controller` and :class:`L
 
 Controller, iteration k (learners it considers *in*):
 
-1. HEADER (θ^k, α, the rule's state) to every *in* learner, followed by LAGGED when that learner must resync.
+1. HEADER (θ^k, α, the rule's state) to every *in* learner, followed by LAGGED when that learner must resync (and
+   ANCHOR, θ̂_m, when the rule uses the same-sample innovation).
 2. Wait until every *in* learner's REPORT for k, and the PAYLOAD of each that uploads, has arrived, or until
    ``learner_timeout_s`` has passed. A learner that did not answer in time is *out*: its lagged gradient
    ∇̂_m(θ̂_m) is used unchanged (it is treated as not uploading), it gets no further HEADERs, and it must resync.
@@ -55,6 +56,7 @@ from sb3_lapg.torchrun.protocol import (
     FLAG_RESTORE,
     FLAG_RESYNC,
     FLAG_STOP,
+    TAG_ANCHOR,
     TAG_CRITIC,
     TAG_HEADER,
     TAG_LAGGED,
@@ -253,6 +255,8 @@ class ControllerLoop:
             self._send(m, self.wire.seal_header(header.with_flags(flags), ch.rank), TAG_HEADER)
             if not ch.synced:
                 self._send(m, self.wire.seal_vector(self.ctrl.lagged(m), TAG_LAGGED, 0, ch.rank, k), TAG_LAGGED)
+                if self.ctrl.same_sample:
+                    self._send(m, self.wire.seal_vector(self.ctrl.anchor(m), TAG_ANCHOR, 0, ch.rank, k), TAG_ANCHOR)
                 ch.synced = True
             if restore is not None:
                 self._send(m, self.wire.seal_critic(restore, TAG_RESTORE, 0, ch.rank, k), TAG_RESTORE)
@@ -456,7 +460,13 @@ class LearnerLoop:
                 raw = self._await(lagged_pending, "LAGGED")
                 k = header.iteration
                 lagged = self._open(lambda raw=raw, k=k: wire.open_vector(raw, TAG_LAGGED, 0, self.rank, k), "LAGGED")
-                self.step.resync(lagged)
+                anchor = None
+                if self.step.same_sample:
+                    anchor_pending = self.transport.recv(receive_buffer(wire.vector_nbytes), 0, TAG_ANCHOR)
+                    raw = self._await(anchor_pending, "ANCHOR")
+                    anchor = self._open(lambda raw=raw, k=k: wire.open_vector(raw, TAG_ANCHOR, 0, self.rank, k),
+                                        "ANCHOR")
+                self.step.resync(lagged, anchor)
             if header.flags & FLAG_RESTORE:
                 restore_pending = self.transport.recv(receive_buffer(wire.critic_nbytes), 0, TAG_RESTORE,
                                                       checkpoint=True)
@@ -558,7 +568,11 @@ class SimulatedLinks:
             opened = wire.open_header(carry("down", wire.seal_header(header.with_flags(flags), rank)), rank)
             if not self.synced[m]:
                 lagged = carry("down", wire.seal_vector(self.ctrl.lagged(m), TAG_LAGGED, 0, rank, k))
-                learner.resync(wire.open_vector(lagged, TAG_LAGGED, 0, rank, k))
+                anchor = None
+                if self.ctrl.same_sample:
+                    sealed_anchor = carry("down", wire.seal_vector(self.ctrl.anchor(m), TAG_ANCHOR, 0, rank, k))
+                    anchor = wire.open_vector(sealed_anchor, TAG_ANCHOR, 0, rank, k)
+                learner.resync(wire.open_vector(lagged, TAG_LAGGED, 0, rank, k), anchor)
                 self.synced[m] = True
             if restore is not None:
                 message = carry("down", wire.seal_critic(restore, TAG_RESTORE, 0, rank, k), checkpoint=True)
