@@ -36,9 +36,12 @@ DEFAULT_METHODS = ("distpg", "lapg", "lapg-literal")
 def run(cls, kwargs, seed: int, args, csv_path: str) -> dict:
     env = make_learner_vec_env("CartPole-v1", len(SCALES), reward_scales=SCALES, seed=seed,
                                env_kwargs=dict(max_episode_steps=args.horizon))
+    # the paper's optimizer and movement term, as when these figures were taken (the package defaults differ)
+    paper = dict(movement="step") if cls is LAPG else {}
     model = cls("MlpPolicy", env, n_steps=args.episodes * args.horizon, learning_rate=args.learning_rate,
-                baseline=not args.no_baseline, estimator=args.estimator, seed=seed,
-                policy_kwargs=dict(net_arch=[32, 32]), **kwargs)
+                baseline=bool(not args.no_baseline), estimator=args.estimator, seed=seed,
+                policy_kwargs=dict(net_arch=[32, 32], optimizer_class=th.optim.SGD,
+                                   optimizer_kwargs=dict(momentum=0.6)), **paper, **kwargs)
     model.learn(args.iterations * model.n_steps * len(SCALES), callback=CommunicationCallback(csv_path=csv_path))
     # unscaled return: each learner's mean return divided by its c_m, averaged over learners
     unscaled = [info["r"] for info in model.ep_info_buffer]

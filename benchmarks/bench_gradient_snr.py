@@ -27,7 +27,7 @@ from sb3_lapg.config import load_experiment
 from sb3_lapg.resources import packaged_config
 
 ENTRIES = ("coopnav-parallel-M2", "coopnav-parallel-M5-N5", "coopnav-multiagent-M2", "coopnav-multiagent-M5-N10")
-BASELINES = ("none", "leave_one_out", "critic")
+BASELINES = ("none", "leave_one_out", "critic alone", "critic")  # "critic": with the residuals' leave-one-out
 
 
 def measure(entry: str, replicates: int, warmup: int, train: int, seed: int) -> dict[str, np.ndarray]:
@@ -43,11 +43,18 @@ def measure(entry: str, replicates: int, warmup: int, train: int, seed: int) -> 
     for _ in range(replicates):
         model.collect_round()
         for baseline in BASELINES:  # the critic last: its step fits V_m after the gradient is taken
-            model.baseline = baseline
+            model.baseline = "critic" if baseline.startswith("critic") else baseline
+            model.critics.leave_one_out = baseline == "critic"
+            alone = baseline == "critic alone"
+            if alone:  # the same V_m as the last variant: no fit here (fit once per rollout, in "critic")
+                model.critics.n_epochs, epochs = 0, model.critics.n_epochs
+                scale = model.critics.scale.clone()
             grads[baseline].append(model.learner_step().fresh.double().numpy())
-        model.baseline = "critic"
+            if alone:
+                model.critics.n_epochs = epochs
+                model.critics.scale.copy_(scale)
     variance, signal = {}, None
-    for baseline in ("none", "leave_one_out", "critic"):
+    for baseline in BASELINES:
         g = np.stack(grads[baseline])  # (R, M, P)
         mean = g.mean(axis=0)
         variance[baseline] = ((g - mean) ** 2).sum(axis=2).sum(axis=0) / (replicates - 1)  # (M,) tr Var ĝ_m
@@ -66,9 +73,9 @@ def main() -> None:
     th.set_num_threads(1)
     print(f"R = {args.replicates} replicates, critics warmed up on {args.warmup} rollouts, θ after {args.train} "
           "PG iterations; per learner m: ‖E ĝ_m‖², tr Var ĝ_m, SNR")
-    print("| entry | m | ‖E ĝ_m‖² | tr Var none | tr Var leave-one-out | tr Var critic | SNR none | SNR leave-one-out "
-          "| SNR critic | critic / none | critic / leave-one-out |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| entry | m | ‖E ĝ_m‖² | tr Var none | tr Var leave-one-out | tr Var critic alone | tr Var critic | "
+          "SNR none | SNR leave-one-out | SNR critic | SNR gain vs none | vs leave-one-out |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for entry in args.entries:
         start = time.time()
         result = measure(entry, args.replicates, args.warmup, args.train, args.seed)
@@ -76,7 +83,8 @@ def main() -> None:
             var = {b: result[b][1, m] for b in BASELINES}
             snr = {b: result[b][2, m] for b in BASELINES}
             print(f"| {entry} | {m} | {result['critic'][0, m]:.3g} | {var['none']:.4g} | {var['leave_one_out']:.4g} "
-                  f"| {var['critic']:.4g} | {snr['none']:.2g} | {snr['leave_one_out']:.2g} | {snr['critic']:.2g} "
+                  f"| {var['critic alone']:.4g} | {var['critic']:.4g} | {snr['none']:.2g} | {snr['leave_one_out']:.2g} "
+                  f"| {snr['critic']:.2g} "
                   f"| {var['none'] / var['critic']:.1f}x | {var['leave_one_out'] / var['critic']:.1f}x |", flush=True)
         print(f"<!-- {entry}: {time.time() - start:.0f} s -->", flush=True)
 

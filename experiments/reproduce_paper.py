@@ -6,6 +6,7 @@ checkpoint)::
     python experiments/reproduce_paper.py                   # everything, 2 runs at a time
     python experiments/reproduce_paper.py --jobs 1 --seeds 0 1 --setups coopnav-multiagent-M2
     python experiments/reproduce_paper.py --smoke           # 2 iterations per run, to a temporary folder
+    python experiments/reproduce_paper.py --critic --out docs/results/critic   # the paper's set-ups, local critics
     python experiments/reproduce_paper.py --out docs/results --paper-settings   # regenerate the committed results
     python experiments/reproduce_paper.py --out docs/results/reinforce-lr0.001 --estimators reinforce \
         --setups coopnav-parallel-M2 coopnav-parallel-M5 --learning-rate 0.001   # the REINFORCE side experiment
@@ -46,6 +47,9 @@ from sb3_lapg.resources import packaged_config
 
 SETUPS = ("coopnav-parallel-M2", "coopnav-parallel-M5", "coopnav-multiagent-M2", "coopnav-multiagent-M5")
 PAPER_SETUPS = ("coopnav-parallel-M2-paper", "coopnav-multiagent-M2-paper")
+#: the paper's four set-ups as it states them, with local critics (issue 12): ``--critic``
+CRITIC_SETUPS = ("coopnav-parallel-M2-critic", "coopnav-parallel-M5-critic", "coopnav-multiagent-M2-critic",
+                 "coopnav-multiagent-M5-critic")
 ESTIMATORS = ("gpomdp", "reinforce")
 ALGOS = ("distpg", "lapg")
 DEFAULT_OUT = os.path.join("runs", "reproduction")
@@ -54,6 +58,10 @@ TITLES = {
     "coopnav-parallel-M5": "Parallel RL, M = 5 (cf. Fig. 4)",
     "coopnav-multiagent-M2": "Multi-agent RL, M = 2 (cf. Fig. 5)",
     "coopnav-multiagent-M5": "Multi-agent RL, M = 5 (cf. Fig. 6)",
+    "coopnav-parallel-M2-critic": "Parallel RL, M = 2, local critics (cf. Fig. 3)",
+    "coopnav-parallel-M5-critic": "Parallel RL, M = 5, 5-agent worlds, local critics (cf. Fig. 4)",
+    "coopnav-multiagent-M2-critic": "Multi-agent RL, M = 2, local critics (cf. Fig. 5)",
+    "coopnav-multiagent-M5-critic": "Multi-agent RL, M = 5, N = 10, local critics (cf. Fig. 6)",
     "coopnav-parallel-M2-paper": "Parallel RL, M = 2, the paper's stepsize 0.01 without baseline",
     "coopnav-multiagent-M2-paper": "Multi-agent RL, M = 2, the paper's stepsize 0.01 without baseline",
 }
@@ -141,7 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default=DEFAULT_OUT,
                         help=f"output folder (default {DEFAULT_OUT}; --out docs/results regenerates the committed one)")
-    parser.add_argument("--setups", nargs="+", default=list(SETUPS), help="config entries to run")
+    parser.add_argument("--setups", nargs="+", default=None, help="config entries to run (default: the four set-ups)")
+    parser.add_argument("--critic", action="store_true",
+                        help="the four set-ups as the paper states them, with local critics (the *-critic entries)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--estimators", nargs="+", default=list(ESTIMATORS), choices=ESTIMATORS)
     parser.add_argument("--paper-settings", action="store_true",
@@ -152,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--smoke", action="store_true", help="2 iterations per run into a temporary folder")
     parser.add_argument("--no-train", action="store_true", help="only redo the table and figures")
     args = parser.parse_args(argv)
+    if args.setups is None:
+        args.setups = list(CRITIC_SETUPS if args.critic else SETUPS)
 
     out = tempfile.mkdtemp(prefix="lapg-smoke-") if args.smoke else args.out
     runs = os.path.join(out, "runs")

@@ -64,13 +64,13 @@ class RogueTransport:
     def complete(self, pending: Pending) -> th.Tensor:
         return self.inner.complete(pending)
 
-    def send(self, tensor: th.Tensor, dst: int, tag: int) -> Pending:
+    def send(self, tensor: th.Tensor, dst: int, tag: int, checkpoint: bool = False) -> Pending:
         message = tensor.detach().cpu().contiguous().view(-1).view(th.uint8).clone()
         if tag == TAG_REPORT:
             self.iteration = int(message[:8].clone().view(th.float64)[0])
         if self.iteration >= self.from_iteration and tag in (TAG_REPORT, TAG_PAYLOAD):
             message = self._tamper(message, tag)
-        return self.inner.send(message, dst, tag)
+        return self.inner.send(message, dst, tag, checkpoint=checkpoint)
 
     def _tamper(self, message: th.Tensor, tag: int) -> th.Tensor:
         body = message[: message.numel() - self.overhead].clone()

@@ -11,7 +11,8 @@ from sb3_lapg.common.base_class import Uploads
 from sb3_lapg.wrappers import make_learner_vec_env
 from tests.reference import loop_gradients, one_round, raw_log_prob
 
-SGD = dict(net_arch=[16], optimizer_kwargs=dict(momentum=0.0))
+SGD = dict(net_arch=[16], optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.0))
+HEAVY_BALL = dict(optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6))  # the paper's optimizer
 
 
 def actor_vector(model) -> th.Tensor:
@@ -67,7 +68,7 @@ def test_lapg_condition_matches_eq_15_by_hand() -> None:
     """Driven through the public round API, the decisions equal eq. (15) evaluated independently, and
     apply_uploads records exactly them."""
     model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=5), n_steps=40, D=3, xi=0.5, seed=5,
-                 policy_kwargs=SGD)
+                 policy_kwargs=SGD, learning_rate=0.01, movement="step")
     model.set_logger(Logger(folder=None, output_formats=[]))
     lagged = th.zeros(4, model.n_params)
     diffs: list[float] = []
@@ -161,7 +162,7 @@ def test_gradient_movement_term_leaves_out_the_momentum() -> None:
     histories = {}
     for movement in ("step", "gradient"):
         model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=4), n_steps=50, xi=0.0, seed=4,
-                     movement=movement, learning_rate=0.01)
+                     movement=movement, learning_rate=0.01, policy_kwargs=HEAVY_BALL)
         thetas, aggregates = [model.parameter_vector()], []
         for _ in range(3):
             model.learn(50 * 2, reset_num_timesteps=False)

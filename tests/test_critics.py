@@ -25,8 +25,9 @@ def tabular_model(model_class, estimator: str, lr: float = 0.05, **kwargs):
     env = LearnerRewardScale(DummyVecEnv([TabularMDP for _ in SCALES]), SCALES)
     model = model_class("MlpPolicy", env, learning_rate=lr, n_steps=HORIZON * N_EPISODES, gamma=0.9,
                         estimator=estimator, baseline="critic", seed=3,
-                        policy_kwargs=dict(net_arch=[], optimizer_kwargs=dict(momentum=0.0)),
-                        critic_kwargs=dict(net_arch=[], time_feature=False), **kwargs)
+                        policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD,
+                                           optimizer_kwargs=dict(momentum=0.0)),
+                        critic_kwargs=dict(net_arch=[], time_feature=False, leave_one_out=False), **kwargs)
     with th.no_grad():
         model.policy.action_net.weight.copy_(WEIGHT)
         model.policy.action_net.bias.copy_(BIAS)
@@ -161,12 +162,13 @@ def test_multi_agent_critic_is_agent_m_on_its_own_view() -> None:
 
 
 def test_time_feature_critic_is_unbiased_against_enumeration() -> None:
-    """A critic of (s_τ, τ) — the time feature — is still a baseline: the expected step equals the exact gradient,
-    whatever its weights; tolerance from the exact variance of the estimator with that very baseline. The true
-    finite-horizon values V(τ, s) also lower the variance below the best state-only baseline (enumeration)."""
+    """A critic of (s_τ, τ) — the time feature — followed by the leave-one-out mean of its residuals (the defaults)
+    is still a baseline: the expected step equals the exact gradient, whatever the critic's weights; tolerance from
+    the exact variance of the estimator with the critic alone (the residuals' leave-one-out mean over 3,999 other
+    episodes changes it by O(1/N))."""
     gamma, lr = 0.9, 0.05
     model = tabular_model(DistPG, "gpomdp", lr)
-    model.critic_kwargs = dict(net_arch=[], time_feature=True, horizon=HORIZON)
+    model.critic_kwargs = dict(net_arch=[], time_feature=True, horizon=HORIZON)  # and the residuals' leave-one-out
     model.critic_horizon = None
     model._setup_model()
     with th.no_grad():

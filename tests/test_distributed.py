@@ -23,6 +23,7 @@ from sb3_lapg.torchrun.cli import main
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
 from sb3_lapg.torchrun.factory import SpacesVecEnv, build_model, probe_spaces
 from sb3_lapg.torchrun.launch import free_port
+from sb3_lapg.torchrun.learner import LearnerStep
 from sb3_lapg.torchrun.protocol import REPORT_NBYTES, header_nbytes, vector_nbytes
 from sb3_lapg.torchrun.runlog import read_rows
 
@@ -30,9 +31,13 @@ M = 2
 N_STEPS = 64
 ITERATIONS = 6
 # xi = 1 makes the trigger bite within a few iterations (uploads and skips both occur): see test assertions
-LAPG_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
+# the paper's heavy-ball SGD and no baseline, the package defaults until 0.2 (the critics: tests below, and
+# tests/test_distributed_critics.py)
+PAPER = ["baseline=false", 'policy_kwargs={"optimizer_class": "SGD", "optimizer_kwargs": {"momentum": 0.6}}']
+LAPG_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1", *PAPER]
 # the same-sample innovation is smaller (the batch's noise cancels): xi = 0.1 makes it both upload and skip
-SAME_SAMPLE_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample", "is_clip=5"]
+SAME_SAMPLE_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample", "is_clip=5",
+                  *PAPER]
 RUN_TIMEOUT_S = 90
 
 
@@ -155,10 +160,13 @@ def test_only_the_controller_writes_the_run_directory(lapg_runs: dict[str, Path]
     assert sorted(path.name for path in (logdir / "pids").iterdir()) == ["rank0"]
 
 
-def _replay(config, rollouts: list[list], initial_theta: th.Tensor) -> LAPG:
-    """Drive the single-process algorithm's train() with the learners' recorded rollouts."""
+def _replay(config, rollouts: list[list], initial_theta: th.Tensor, critics: list[th.Tensor] | None = None) -> LAPG:
+    """Drive the single-process algorithm's train() with the learners' recorded rollouts (and, with critics, the
+    learners' initial critics as the members of train()'s stacked one)."""
     model = build_model(config, SpacesVecEnv(config.n_learners, *probe_spaces(config)))
     model.set_parameter_vector(initial_theta.clone())
+    for m, state in enumerate(critics or []):
+        model.critics.load_state_vector(state, member=m)
     model.set_logger(Logger(folder=None, output_formats=[]))
     buffer = model.rollout_buffer
     for k in range(len(rollouts[0])):
@@ -179,8 +187,10 @@ def _replay(config, rollouts: list[list], initial_theta: th.Tensor) -> LAPG:
 @pytest.mark.parametrize(("algo", "hp"), [
     ("lapg", LAPG_HP),
     ("lapg", [*LAPG_HP, "max_staleness=2", "movement=gradient"]),
-    ("lapg", [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0", "sigma2=batch", "sigma2_coef=1"]),
-    ("distpg", [f"n_steps={N_STEPS}", "learning_rate=0.002"]),
+    ("lapg", [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0", "sigma2=batch", "sigma2_coef=1", *PAPER]),
+    ("distpg", [f"n_steps={N_STEPS}", "learning_rate=0.002", *PAPER]),
+    ("lapg", [f"n_steps={N_STEPS}", "xi=1"]),  # the defaults: Adam, the local critics, movement='gradient'
+    ("distpg", [f"n_steps={N_STEPS}"]),
     ("lapg", [*LAPG_HP, "baseline=true"]),
     ("lapg", SAME_SAMPLE_HP),
     ("lapg", [*SAME_SAMPLE_HP, "baseline=true", "estimator=reinforce", "max_staleness=3"]),
@@ -189,8 +199,10 @@ def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: l
     """Given the learners' rollouts, the distributed code's decisions and θ are those of LAPG/DistPG.train()."""
     config = config_for(algo, tmp_path, hp=hp)
     initial = Controller(config).model.parameter_vector()
+    with_critics = "baseline=false" not in hp and "baseline=true" not in hp
+    critics = [LearnerStep(config, m).critic_state() for m in range(M)] if with_critics else None
     sim = simulate(config, record=True)
-    single = _replay(config, [learner.rollouts for learner in sim.learners], initial)
+    single = _replay(config, [learner.rollouts for learner in sim.learners], initial, critics)
     ours = sim.controller.model
     assert np.array_equal(single.communication.uploads, ours.communication.uploads)
     if algo == "lapg":
@@ -266,11 +278,15 @@ def test_traffic_counted_at_transport(lapg_runs: dict[str, Path], distpg_run: Pa
 
 
 def test_link_model_turns_bytes_into_time(tmp_path: Path) -> None:
-    """The injected link delay per iteration is Σ (latency + 8·bytes/bandwidth) over the messages it carried."""
+    """The injected link delay per iteration is Σ (latency + 8·bytes/bandwidth) over the messages it carried, the
+    checkpoint's critic states included (they cross the same link)."""
     sim = simulate(config_for("lapg", tmp_path, link_latency_ms=2.0, link_bandwidth_mbps=8.0))
+    assert any(t.checkpoint_bytes_up for t in sim.traffic)  # the default critics travel at the checkpoints
     for traffic in sim.traffic:
-        messages = traffic.messages_down + traffic.messages_up
-        expected = messages * 2e-3 + 8 * (traffic.bytes_down + traffic.bytes_up) / 8e6
+        messages = (traffic.messages_down + traffic.messages_up + traffic.checkpoint_messages_down
+                    + traffic.checkpoint_messages_up)
+        nbytes = traffic.bytes_down + traffic.bytes_up + traffic.checkpoint_bytes_down + traffic.checkpoint_bytes_up
+        expected = messages * 2e-3 + 8 * nbytes / 8e6
         assert traffic.link_delay_s == pytest.approx(expected, rel=1e-9)
 
 

@@ -43,12 +43,13 @@ from sb3_lapg.torchrun.runlog import RunLog, read_rows
 from sb3_lapg.torchrun.runner import ControllerLoop, LearnerExit, LearnerLoop, open_controller
 from sb3_lapg.torchrun.transport import PeerLost, Pending, Traffic
 from tests.rogue_rank import MODES, RogueTransport
+from tests.test_distributed import PAPER
 
 N_STEPS = 64
 ITERATIONS = 6
 ROGUE_FROM = 3
 SECRET = b"0123456789abcdef0123456789abcdef"
-DISTPG_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002"]
+DISTPG_HP = [*PAPER, f"n_steps={N_STEPS}", "learning_rate=0.002"]
 ROGUE_SCRIPT = str(Path(__file__).with_name("rogue_rank.py"))
 WAIT_S = 120
 
@@ -459,7 +460,7 @@ def test_uploads_forced_by_the_staleness_bound_pass_the_controllers_checks(tmp_p
     """With max_staleness (D̄) a learner uploads after D̄ silent iterations although its innovation is below the
     threshold: the controller, which broadcast the staleness, accepts that REPORT, and the honest in-memory run over
     the real loops equals the simulation."""
-    hp = [f"n_steps={N_STEPS}", "learning_rate=0.002", "sigma2=1e12", "max_staleness=2"]
+    hp = [*PAPER, f"n_steps={N_STEPS}", "learning_rate=0.002", "sigma2=1e12", "max_staleness=2"]
     config = config_for(tmp_path / "run", hp=hp, algo="lapg")
     ctrl, exits = run_in_memory(config, {})
     assert "sent an invalid" not in capfd.readouterr().err and exits == [0, 0]
@@ -474,7 +475,7 @@ def test_same_sample_resume_over_the_real_loops_resends_the_anchors(tmp_path: Pa
     """innovation=same_sample, resumed from a checkpoint over the real controller and learner loops (with a secret):
     every learner resyncs with a LAGGED and an ANCHOR message (θ̂_m), and the run ends exactly where an
     uninterrupted simulation ends."""
-    hp = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample"]
+    hp = [*PAPER, f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample"]
     straight = simulate(config_for(tmp_path / "straight", hp=hp, algo="lapg"))
     simulate(config_for(tmp_path / "run", hp=hp, algo="lapg"), stop_after=3)
     auth = MessageAuth(SECRET)

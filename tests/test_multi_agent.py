@@ -114,7 +114,7 @@ def test_joint_score_gradient_matches_enumeration() -> None:
     n_copies = 12000
     env = AgentVecEnv([MatrixGame for _ in range(n_copies)])
     model = DistPG("MultiAgentPolicy", env, n_steps=1, seed=0,
-                   policy_kwargs=dict(net_arch=[], optimizer_kwargs=dict(momentum=0.0)))
+                   policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.0)))
     with th.no_grad():
         model.policy.actor.layers[0].bias.copy_(th.tensor([[0.3, -0.2], [-0.4, 0.1]]))
     # θ is every parameter of the policy, in named_parameters() order: the stacked weight, then the stacked bias

@@ -85,10 +85,13 @@ def test_a_nan_learning_rate_from_a_schedule_is_refused() -> None:
     assert model.communication.n_iterations == 1 and th.isfinite(model.parameter_vector()).all()
 
 
-def test_a_step_that_overflows_is_undone() -> None:
-    """A finite gradient times a huge stepsize: θ^{k+1} would be inf; θ and the momentum are restored."""
+@pytest.mark.parametrize("optimizer", [dict(optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.6)), {}],
+                         ids=["sgd", "adam"])
+def test_a_step_that_overflows_is_undone(optimizer: dict) -> None:
+    """A finite gradient times a huge stepsize: θ^{k+1} would be inf (SGD), or the optimizer itself overflows
+    (Adam raises a torch RuntimeError): either way a NonFiniteError, and θ and the optimizer state are restored."""
     model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=N_STEPS, seed=0,
-                   learning_rate=3e38)
+                   learning_rate=3e38, policy_kwargs=optimizer)
     before = snapshot(model)
     with pytest.raises(NonFiniteError, match="non-finite step at iteration 1"):
         model.learn(N_STEPS * 2)

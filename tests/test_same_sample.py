@@ -52,8 +52,8 @@ def sampled() -> LAPG:
     """One rollout of N episodes per learner under θ^k (learner m's loss scaled by c_m), reused by every test."""
     env = LearnerRewardScale(DummyVecEnv([TabularMDP for _ in SCALES]), SCALES)
     model = LAPG("MlpPolicy", env, n_steps=HORIZON * N_EPISODES, gamma=GAMMA, innovation="same_sample",
-                 baseline="critic", critic_kwargs=dict(net_arch=[]), seed=3,
-                 policy_kwargs=dict(net_arch=[], optimizer_kwargs=dict(momentum=0.0)))
+                 baseline="critic", critic_kwargs=dict(net_arch=[], time_feature=False, leave_one_out=False), seed=3,
+                 policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.0)))
     with th.no_grad():
         model.policy.action_net.weight.copy_(WEIGHT)
         model.policy.action_net.bias.copy_(BIAS)
@@ -159,7 +159,8 @@ def test_multi_agent_joint_ratio_is_unbiased_on_the_matrix_game() -> None:
     learner at its own θ̂_m, in one batched pass."""
     n_copies = 12000
     model = LAPG("MultiAgentPolicy", AgentVecEnv([MatrixGame for _ in range(n_copies)]), n_steps=1, seed=0,
-                 innovation="same_sample", policy_kwargs=dict(net_arch=[], optimizer_kwargs=dict(momentum=0.0)))
+                 innovation="same_sample",
+                 policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.0)))
     with th.no_grad():
         model.policy.actor.layers[0].bias.copy_(th.tensor([[0.3, -0.2], [-0.4, 0.1]]))
     theta = model.parameter_vector()
@@ -253,6 +254,7 @@ def test_multi_agent_batched_pass_equals_a_loop_over_learners_and_episodes(per_e
     (one group of every copy's samples, or one group per episode) equals the per-learner, per-episode loop."""
     env = cooperative_navigation_v0.agent_vec_env(n_copies=3, N=3, max_cycles=7)
     model = LAPG("MultiAgentPolicy", env, n_steps=25, gamma=GAMMA, seed=1, innovation="same_sample", is_clip=2.0,
+                 baseline=False,  # the reference loop has no baseline
                  sigma2="batch" if per_episode else 0.0, policy_kwargs=dict(net_arch=[8]))
     model.collect_round()
     theta = model.parameter_vector()

@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -34,7 +35,8 @@ def test_cartpole_learns() -> None:
     """PG must really learn: CartPole's episode length rises far above the random policy's (about 22)."""
     env = make_learner_vec_env("CartPole-v1", 2, seed=0, env_kwargs=dict(max_episode_steps=100))
     model = DistPG("MlpPolicy", env, n_steps=500, learning_rate=2.5e-3, baseline=True, seed=0,
-                   policy_kwargs=dict(net_arch=[32, 32]))
+                   policy_kwargs=dict(net_arch=[32, 32], optimizer_class=th.optim.SGD,
+                                      optimizer_kwargs=dict(momentum=0.6)))
     model.learn(500 * 2 * 20)
     returns = model.communication.mean_returns
     assert returns[0] < 30

@@ -110,6 +110,75 @@ coopnav-multiagent-M5-N10:
   gamma: 0.99
   estimator: gpomdp
 
+# ------------------------------------------------------------------ the paper's set-ups with local critics
+# The four set-ups as the paper states them (parallel M = 5 on 5-agent worlds, multi-agent M = 5 with one world copy,
+# N = 10 episodes per learner per iteration), with every learner's own critic as the baseline (local, never
+# uploaded) and Adam (stepsize 3e-3, the package default, calibrated in docs/reproduction.md). LAPG: eq. (15), D = 10, xi = 1/D,
+# sigma2 = 0, the movement term 'gradient' (the derivation's ||alpha grad||^2, the form that keeps its scale under Adam).
+coopnav-parallel-M2-critic:
+  # Fig. 3: 2 learners, each its own 2-agent world.
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 2
+  n_timesteps: 120000             # K = 300 iterations
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.Adam)"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20}
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.2]
+  learning_rate: 0.003
+  baseline: critic
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+coopnav-parallel-M5-critic:
+  # Fig. 4: 5 learners, each its own 5-agent world (the paper's).
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 5
+  n_timesteps: 200000             # K = 200 iterations
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.Adam)"
+  env_kwargs: {N: 5, reward: lapg, max_cycles: 20}
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.5, 0.2, 0.1, 0.05]
+  learning_rate: 0.003
+  baseline: critic
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+coopnav-multiagent-M2-critic:
+  # Fig. 5: the 2 agents of one world are the learners.
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 1
+  n_timesteps: 64000              # K = 160 iterations
+  policy: MultiAgentPolicy
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.Adam)"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.2]}
+  vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
+  learning_rate: 0.003
+  baseline: critic
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
+coopnav-multiagent-M5-critic:
+  # Fig. 6: the 5 agents of one world copy, N = 10 (the paper's).
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 1
+  n_timesteps: 150000             # K = 150 iterations
+  policy: MultiAgentPolicy
+  policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.Adam)"
+  env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
+  vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
+  learning_rate: 0.003
+  baseline: critic
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
 # ------------------------------------------------------------------------- the paper's literal settings
 # stepsize 0.01, no baseline: kept so that the negative result can be re-run (it does not learn).
 coopnav-parallel-M2-paper:

@@ -541,9 +541,10 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         kind = baseline_kind(self.baseline)
         # the critic baseline of iteration k is V_m as it was BEFORE fitting on iteration k's batch (unbiased)
         values = self._critic_values() if kind == "critic" else None
+        applied = "critic_loo" if kind == "critic" and self.critics.leave_one_out else kind
         batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma,
                                             self.estimator, per_episode=self.per_episode_gradients,
-                                            baseline=kind, state_values=values, importance=anchors is not None)
+                                            baseline=applied, state_values=values, importance=anchors is not None)
         fresh, estimated_sigma2 = self._learner_gradients(batch)
         reference = None if anchors is None else self.same_sample_gradients(batch, anchors)
         if kind == "critic":
@@ -790,10 +791,14 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         for p in params:
             p.grad = direction[offset : offset + p.numel()].reshape(p.shape).to(p.dtype).clone()
             offset += p.numel()
-        self.policy.optimizer.step()
+        try:
+            self.policy.optimizer.step()
+            overflow = False
+        except (RuntimeError, OverflowError):  # e.g. Adam: "value cannot be converted to type float without overflow"
+            overflow = True
         self.policy.optimizer.zero_grad(set_to_none=True)
         after = th.nn.utils.parameters_to_vector(params).detach()
-        step_sq_norm = float(((after - before) ** 2).sum())
+        step_sq_norm = float("inf") if overflow else float(((after - before) ** 2).sum())
         if not np.isfinite(step_sq_norm):
             with th.no_grad():
                 th.nn.utils.vector_to_parameters(before, params)

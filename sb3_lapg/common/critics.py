@@ -13,13 +13,14 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim, preprocess_obs
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim, get_obs_shape, preprocess_obs
 from torch import nn
 
 from sb3_lapg.common.stacked import StackedMLP
 from sb3_lapg.validation import check_int, check_real, short
 
-CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "n_epochs": 10, "time_feature": True}
+CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "n_epochs": 10, "time_feature": True,
+                                   "leave_one_out": True}
 #: weight of the newest batch in the running scale of the targets
 SCALE_MOMENTUM = 0.1
 
@@ -41,8 +42,9 @@ def critic_settings(critic_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     settings["n_epochs"] = check_int("critic_kwargs['n_epochs']", settings["n_epochs"], 1, 10_000)
     if "horizon" in settings:
         settings["horizon"] = check_int("critic_kwargs['horizon']", settings["horizon"], 1, 10_000_000)
-    if not isinstance(settings["time_feature"], (bool, np.bool_)):
-        raise ValueError(f"critic_kwargs['time_feature']={short(settings['time_feature'])} is invalid: True or False")
+    for key in ("time_feature", "leave_one_out"):
+        if not isinstance(settings[key], (bool, np.bool_)):
+            raise ValueError(f"critic_kwargs['{key}']={short(settings[key])} is invalid: True or False")
     return settings
 
 
@@ -58,6 +60,9 @@ class LocalCritics(nn.Module):
     :param time_feature: also feed the step's position τ in its episode, as τ / ``horizon``: with a finite horizon
         the loss-to-go depends on the time left, and a baseline b(s_τ, τ) keeps the estimator unbiased all the same.
     :param horizon: the scale of the time feature (the episode length cap, when known).
+    :param leave_one_out: after subtracting γ^τ V_m(s_τ, τ), also subtract the leave-one-out mean of the residuals at
+        each step (the other episodes' residuals only: still unbiased), which removes what V_m still misses on
+        average, e.g. while it is young.
 
     Every V_m regresses its targets divided by a running root-mean-square of learner m's own targets, so one
     stepsize fits learners of any reward scale; :meth:`values` multiplies the scale back.
@@ -65,12 +70,13 @@ class LocalCritics(nn.Module):
 
     def __init__(self, n_learners: int, observation_space: spaces.Space, net_arch: list[int],
                  activation_fn: type[nn.Module] = nn.Tanh, learning_rate: float = 1e-3, n_epochs: int = 10,
-                 time_feature: bool = True, horizon: int = 1) -> None:
+                 time_feature: bool = True, horizon: int = 1, leave_one_out: bool = True) -> None:
         super().__init__()
         self.n_learners = n_learners
         self.observation_space = observation_space
         self.n_epochs = n_epochs
         self.time_feature = bool(time_feature)
+        self.leave_one_out = bool(leave_one_out)
         self.horizon = max(1, int(horizon))
         in_features = (sum(get_flattened_obs_dim(s) for s in observation_space.spaces.values())
                        if isinstance(observation_space, spaces.Dict) else get_flattened_obs_dim(observation_space))
@@ -84,8 +90,9 @@ class LocalCritics(nn.Module):
         """Preprocessed, flattened observations ``(..., M, in)`` (one-hot, image scaling as SB3 does), and the time
         feature from ``steps`` ``(..., M)``, each step's position in its episode."""
         def flat(x: th.Tensor, space: spaces.Space) -> th.Tensor:
-            lead = x.shape[: x.dim() - len(space.shape)]
-            out = preprocess_obs(x.reshape(-1, *space.shape), space, normalize_images=True).float()
+            shape = get_obs_shape(space)  # as the rollout buffer stores it: (1,) for Discrete
+            lead = x.shape[: x.dim() - len(shape)]
+            out = preprocess_obs(x.reshape(-1, *shape), space, normalize_images=True).float()
             return out.reshape(*lead, -1)
 
         if isinstance(self.observation_space, spaces.Dict):

@@ -74,9 +74,11 @@ class MultiAgentSetting:
         raw_weights = np.stack(per_agent, axis=-1)
         if baseline == "leave_one_out":  # learner m's episodes are those of every copy: pool them
             per_agent = [subtract_baseline(w, ids, pooled=True) for w in per_agent]
-        elif baseline == "critic":
+        elif baseline in ("critic", "critic_loo"):
             values = self._by_copy(state_values)  # (n, B, N): V_m(o_m) on agent m's own view
             per_agent = [subtract_state_baseline(w, ids, values[:, :, m], gamma) for m, w in enumerate(per_agent)]
+            if baseline == "critic_loo":  # the residuals' leave-one-out mean at each step, pooled over the copies
+                per_agent = [subtract_baseline(w, ids, pooled=True) for w in per_agent]
         step_weights = np.stack(per_agent, axis=-1)
         if importance:
             losses = np.stack([discounted_losses(-rewards[:, :, m], ids, gamma) for m in range(self.n_agents)], -1)

@@ -52,8 +52,9 @@ class ParallelSetting:
     ) -> LearnerBatch:
         """The batch of one iteration.
 
-        :param baseline: ``"none"``, ``"leave_one_out"`` or ``"critic"`` (then ``state_values`` is V_m(s_t) per step
-            and sub-env, ``(n_steps, n_envs)``).
+        :param baseline: ``"none"``, ``"leave_one_out"``, ``"critic"`` (then ``state_values`` is V_m(s_t) per step
+            and sub-env, ``(n_steps, n_envs)``) or ``"critic_loo"`` (the critic, then the leave-one-out baseline of
+            the residuals).
         :param importance: also build the :class:`~sb3_lapg.common.batch.ImportanceTerms` (same-sample innovation).
         """
         ids, n_episodes = episode_ids(buffer.episode_starts, last_dones)
@@ -61,8 +62,10 @@ class ParallelSetting:
         step_weights = raw_weights
         if baseline == "leave_one_out":
             step_weights = subtract_baseline(step_weights, ids)
-        elif baseline == "critic":
+        elif baseline in ("critic", "critic_loo"):
             step_weights = subtract_state_baseline(step_weights, ids, state_values, gamma)
+            if baseline == "critic_loo":  # the residuals' leave-one-out mean at each step: what V_m still misses
+                step_weights = subtract_baseline(step_weights, ids)
         losses = discounted_losses(-buffer.rewards, ids, gamma) if importance else None
         returns = mean_episode_returns(buffer.rewards, ids, n_episodes)
         device = buffer.device

@@ -52,8 +52,7 @@ class Controller:
 
     def __init__(self, config: RunConfig, checkpoint: str | None = None) -> None:
         self.config = config
-        observation_space, action_space = probe_spaces(config)
-        env = SpacesVecEnv(config.n_learners, observation_space, action_space)
+        env = SpacesVecEnv(config.n_learners, *probe_spaces(config))
         if checkpoint is None:
             self.model: AggregatedPolicyGradient = build_model(config, env)
             self.model.run_fingerprint = config.fingerprint()

@@ -16,10 +16,13 @@ from sb3_lapg.wrappers import LearnerRewardScale
 
 
 class SpacesVecEnv(VecEnv):
-    """A VecEnv of ``num_envs`` learners that only carries the spaces: the controller never steps an env, but the
-    SB3 algorithm object it updates wants one to size its policy and its M learners."""
+    """A VecEnv of ``num_envs`` learners that only carries the spaces (and the env's spec, whose episode cap scales
+    the critics' time feature as on the learners): the controller never steps an env, but the SB3 algorithm object
+    it updates wants one to size its policy and its M learners."""
 
-    def __init__(self, num_envs: int, observation_space: gym.Space, action_space: gym.Space) -> None:
+    def __init__(self, num_envs: int, observation_space: gym.Space, action_space: gym.Space,
+                 spec: Any = None) -> None:
+        self.spec = spec
         super().__init__(num_envs, observation_space, action_space)
 
     def _unavailable(self, *args: Any, **kwargs: Any) -> Any:
@@ -36,6 +39,8 @@ class SpacesVecEnv(VecEnv):
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
         if attr_name == "render_mode":  # asked by VecEnv.__init__
             return [None] * self.num_envs
+        if attr_name == "spec" and self.spec is not None:
+            return [self.spec] * self.num_envs
         raise AttributeError(attr_name)
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
@@ -45,11 +50,11 @@ class SpacesVecEnv(VecEnv):
         return [False] * self.num_envs
 
 
-def probe_spaces(config: RunConfig) -> tuple[gym.Space, gym.Space]:
-    """Observation and action space of the env (one instance, closed at once)."""
+def probe_spaces(config: RunConfig) -> tuple[gym.Space, gym.Space, Any]:
+    """Observation space, action space and spec of the env (one instance, closed at once)."""
     env = gym.make(config.env_id, **config.env_kwargs)
     try:
-        return env.observation_space, env.action_space
+        return env.observation_space, env.action_space, env.spec
     finally:
         env.close()
 
