@@ -17,8 +17,8 @@ import torch as th
 from sb3_lapg.config import load_experiment
 from sb3_lapg.resources import packaged_config
 
-ENTRIES = ("coopnav-parallel-M2", "coopnav-parallel-M5-N5", "coopnav-multiagent-M2", "coopnav-multiagent-M5-N10",
-           "CartPole-v1")
+ENTRIES = ("coopnav-parallel-M2-critic", "coopnav-parallel-M5-critic", "coopnav-multiagent-M2-critic",
+           "coopnav-multiagent-M5-critic", "CartPole-v1")
 
 
 def seconds_per_iteration(entry: str, baseline: bool | str, iterations: int) -> float:

@@ -176,3 +176,33 @@ def test_gradient_movement_term_leaves_out_the_momentum() -> None:
         np.testing.assert_allclose(histories[movement], expected, rtol=1e-4)
     np.testing.assert_allclose(histories["step"][0], histories["gradient"][0], rtol=1e-4)  # first step: no momentum yet
     assert abs(histories["step"][2] - histories["gradient"][2]) > 1e-3 * histories["gradient"][2]
+
+
+def test_per_learner_entropy_is_the_mean_entropy_of_its_rollout(tmp_path) -> None:
+    """train/learner_<m>/entropy equals the mean over learner m's visited states of the softmax entropy, computed by
+    hand from the policy's logits W·onehot(s) + b."""
+    import csv
+
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from tests.tabular import N_STATES, TabularMDP
+
+    weight, bias = np.array([[0.9, -0.4], [-0.7, 1.2]]), np.array([0.3, -0.1])
+    model = DistPG("MlpPolicy", DummyVecEnv([TabularMDP, TabularMDP]), n_steps=30, seed=0, learning_rate=1e-12,
+                   baseline=False, policy_kwargs=dict(net_arch=[]))
+    with th.no_grad():
+        model.policy.action_net.weight.copy_(th.as_tensor(weight))
+        model.policy.action_net.bias.copy_(th.as_tensor(bias))
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(60)
+    row = list(csv.DictReader(open(tmp_path / "progress.csv")))[-1]
+    states = model.rollout_buffer.observations.argmax(axis=-1)  # (n_steps, M) one-hot → state
+    logits = weight.T + bias  # (S, A)
+    p = np.exp(logits - logits.max(axis=1, keepdims=True))
+    p /= p.sum(axis=1, keepdims=True)
+    entropy_of_state = -(p * np.log(p)).sum(axis=1)
+    assert N_STATES == 2
+    for m in range(2):
+        assert float(row[f"train/learner_{m}/entropy"]) == pytest.approx(entropy_of_state[states[:, m]].mean(),
+                                                                           rel=1e-5)

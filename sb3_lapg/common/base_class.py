@@ -561,6 +561,8 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
                 raise NonFiniteError("gradient", self.iteration, m, detail=(
                     f"its importance-weighted gradient at θ̂_m (same-sample innovation); set is_clip (now "
                     f"{self.is_clip}) to truncate the ratios"))
+        if hasattr(self, "_logger") and self.logger.output_formats:
+            self._log_entropy()
         if batch.per_episode and hasattr(self, "_logger"):
             # gradient signal-to-noise per learner: ‖E ĝ_m‖² / σ²(ĝ_m), with ‖E ĝ_m‖² ≈ ‖ĝ_m‖² − σ² (unbiased)
             norm_sq = (fresh.double() ** 2).sum(dim=1).cpu().numpy()
@@ -568,6 +570,25 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
                 if v > 0:
                     self.logger.record(f"train/learner_{m}/gradient_snr", float(max(g2 - v, 0.0) / v))
         return LearnerStepResult(batch, fresh, sigma2, reference)
+
+    def _log_entropy(self) -> None:
+        """``train/learner_<m>/entropy``: the mean entropy of learner m's action distribution over its rollout (the
+        collapse that a stale aggregate can cause shows here first)."""
+        buffer = self.rollout_buffer
+
+        def rows(a: np.ndarray) -> np.ndarray:
+            return a.reshape(-1, *a.shape[2:])
+
+        obs = {k: rows(v) for k, v in buffer.observations.items()} if isinstance(buffer.observations, dict) \
+            else rows(buffer.observations)
+        with th.no_grad():
+            entropy = self.policy.get_distribution(obs_as_tensor(obs, self.device)).entropy()
+        if entropy is None:  # no closed form (e.g. a squashed Gaussian)
+            return
+        entropy = entropy.reshape(buffer.rewards.shape).cpu().numpy()
+        learner_of = self.layout.learner_of_column()
+        for m in range(self.n_learners):
+            self.logger.record(f"train/learner_{m}/entropy", float(entropy[:, learner_of == m].mean()))
 
     def _by_learner(self, array: Any) -> Any:
         """``(n_steps, n_envs, ...)`` buffer arrays → ``(rows, M, ...)`` with learner m on axis 1 (multi-agent:
