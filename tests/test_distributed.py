@@ -280,7 +280,8 @@ def test_traffic_counted_at_transport(lapg_runs: dict[str, Path], distpg_run: Pa
 def test_link_model_turns_bytes_into_time(tmp_path: Path) -> None:
     """The injected link delay per iteration is Σ (latency + 8·bytes/bandwidth) over the messages it carried, the
     checkpoint's critic states included (they cross the same link)."""
-    sim = simulate(config_for("lapg", tmp_path, link_latency_ms=2.0, link_bandwidth_mbps=8.0))
+    sim = simulate(config_for("lapg", tmp_path, hp=[f"n_steps={N_STEPS}", "xi=1"], link_latency_ms=2.0,
+                              link_bandwidth_mbps=8.0))
     assert any(t.checkpoint_bytes_up for t in sim.traffic)  # the default critics travel at the checkpoints
     for traffic in sim.traffic:
         messages = (traffic.messages_down + traffic.messages_up + traffic.checkpoint_messages_down
