@@ -445,7 +445,7 @@ def check_hyperparam(key: str, value: Any) -> Any:
     if kind == "critic":
         if not isinstance(value, dict) or "activation_fn" in value:
             raise ValueError(f"{key}={short(value)} is invalid: it must be a mapping of net_arch, learning_rate, "
-                             "n_epochs")
+                             "n_epochs, time_feature, leave_one_out, horizon")
         critic_settings(value)
         return value
     if kind == "str":
