@@ -31,10 +31,12 @@ ENTRIES = ("coopnav-parallel-M2-critic", "coopnav-parallel-M5-critic", "coopnav-
 BASELINES = ("none", "leave_one_out", "critic alone", "critic")  # "critic": with the residuals' leave-one-out
 
 
-def measure(entry: str, replicates: int, warmup: int, train: int, seed: int) -> dict[str, np.ndarray]:
+def measure(entry: str, replicates: int, warmup: int, train: int, seed: int,
+            critic_kwargs: dict | None = None) -> dict[str, np.ndarray]:
     experiment = load_experiment(packaged_config("distpg"), entry, "distpg")
     env = experiment.make_env(seed)
-    model = experiment.make_model(env, seed=seed, device="cpu", baseline="critic")
+    extra = {"critic_kwargs": critic_kwargs} if critic_kwargs else {}
+    model = experiment.make_model(env, seed=seed, device="cpu", baseline="critic", **extra)
     if train:
         model.learn(train * model.n_steps * env.num_envs)
     for _ in range(warmup):  # fit the critics at this θ
@@ -70,16 +72,20 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=50, help="rollouts that fit the critics before measuring")
     parser.add_argument("--train", type=int, default=0, help="PG iterations (critic baseline) before measuring")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--critic-epochs", type=int, default=None, help="critic_kwargs n_epochs (default: the entry's)")
+    parser.add_argument("--critic-lr", type=float, default=None, help="critic_kwargs learning_rate")
     args = parser.parse_args()
+    critic_kwargs = {k: v for k, v in (("n_epochs", args.critic_epochs), ("learning_rate", args.critic_lr))
+                     if v is not None}
     th.set_num_threads(1)
     print(f"R = {args.replicates} replicates, critics warmed up on {args.warmup} rollouts, θ after {args.train} "
-          "PG iterations; per learner m: ‖E ĝ_m‖², tr Var ĝ_m, SNR")
+          f"PG iterations, critic_kwargs {critic_kwargs or 'of the entry'}; per learner m: ‖E ĝ_m‖², tr Var ĝ_m, SNR")
     print("| entry | m | ‖E ĝ_m‖² | tr Var none | tr Var leave-one-out | tr Var critic alone | tr Var critic | "
           "SNR none | SNR leave-one-out | SNR critic | SNR gain vs none | vs leave-one-out |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for entry in args.entries:
         start = time.time()
-        result = measure(entry, args.replicates, args.warmup, args.train, args.seed)
+        result = measure(entry, args.replicates, args.warmup, args.train, args.seed, critic_kwargs)
         for m in range(result["none"].shape[1]):
             var = {b: result[b][1, m] for b in BASELINES}
             snr = {b: result[b][2, m] for b in BASELINES}

@@ -1,0 +1,110 @@
+"""Benchmark (issue 13): final return vs total uploads of LAPG's communication rules against PG, on heterogeneous
+and homogeneous learners — a Pareto plot per set-up.
+
+Rules: PG (DistPG, every learner every iteration); LAPG with the paper's stale innovation (eq. (15)), with a
+staleness bound D̄ = D, with the same-sample innovation (``innovation="same_sample"``) and both; ξ ∈ {1/D, 1/(3D)}.
+Set-ups: ``coopnav-multiagent-M2-critic`` (heterogeneous: c = (1, 0.2)) and CartPole-v1 with 5 equal learners and
+the package defaults (homogeneous). The final return is the mean over a run's last 10 iterations of the learners'
+mean return (scaled, for Cooperative Navigation), then mean ± std over seeds.
+
+    python benchmarks/bench_pareto.py [--seeds 0 1 2] [--jobs 2] [--out docs/results/pareto]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import multiprocessing as mp
+import os
+import warnings
+
+import numpy as np
+
+D = 10
+RULES: dict[str, dict] = {
+    "PG": {},
+    "stale ξ=1/D": dict(xi=1 / D),
+    "stale ξ=1/(3D)": dict(xi=1 / (3 * D)),
+    "stale+D̄ ξ=1/D": dict(xi=1 / D, max_staleness=D),
+    "same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample"),
+    "same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample"),
+    "same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", max_staleness=D),
+}
+SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)"}
+CARTPOLE_STEPS = 60_000
+
+
+def one_run(args: tuple[str, str, int]) -> dict:
+    setup, rule, seed = args
+    import torch as th
+
+    from sb3_lapg import LAPG, DistPG
+    from sb3_lapg.config import load_experiment
+    from sb3_lapg.resources import packaged_config
+
+    th.set_num_threads(1)
+    warnings.filterwarnings("ignore")
+    algo = "distpg" if rule == "PG" else "lapg"
+    if setup == "CartPole-v1":  # the defaults, equal learners
+        cls = DistPG if algo == "distpg" else LAPG
+        model = cls("MlpPolicy", "CartPole-v1", seed=seed, **RULES[rule])
+        model.learn(CARTPOLE_STEPS)
+    else:
+        experiment = load_experiment(packaged_config(algo), setup, algo)
+        env = experiment.make_env(seed)
+        model = experiment.make_model(env, seed=seed, device="cpu", **RULES[rule])
+        model.learn(experiment.n_timesteps)
+    ledger = model.communication
+    return {"setup": setup, "rule": rule, "seed": seed, "final_return": float(np.mean(ledger.mean_returns[-10:])),
+            "total_uploads": int(ledger.total_uploads), "iterations": int(ledger.n_iterations)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--out", default=os.path.join("runs", "pareto"))
+    args = parser.parse_args()
+    jobs = [(s, r, seed) for seed in args.seeds for s in SETUPS for r in RULES]
+    with mp.get_context("spawn").Pool(args.jobs) as pool:
+        rows = list(pool.imap_unordered(one_run, jobs))
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "pareto.csv"), "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(sorted(rows, key=lambda r: (r["setup"], r["rule"], r["seed"])))
+    print(f"seeds {args.seeds}; final return: mean of the last 10 iterations; mean ± std over seeds")
+    print("| set-up | rule | final return | total uploads | uploads / PG's | within one PG std |")
+    print("|---|---|---:|---:|---:|---|")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SETUPS), figsize=(6 * len(SETUPS), 4.5))
+    for ax, (setup, label) in zip(np.atleast_1d(axes), SETUPS.items(), strict=True):
+        pg = [r for r in rows if r["setup"] == setup and r["rule"] == "PG"]
+        pg_mean, pg_std = np.mean([r["final_return"] for r in pg]), np.std([r["final_return"] for r in pg])
+        pg_uploads = np.mean([r["total_uploads"] for r in pg])
+        for rule in RULES:
+            runs = [r for r in rows if r["setup"] == setup and r["rule"] == rule]
+            ret = np.array([r["final_return"] for r in runs])
+            up = np.array([r["total_uploads"] for r in runs])
+            close = abs(ret.mean() - pg_mean) <= pg_std
+            print(f"| {setup} | {rule} | {ret.mean():.2f} ± {ret.std():.2f} | {up.mean():.0f} | "
+                  f"{up.mean() / pg_uploads:.2f} | {'yes' if close else 'no'} |", flush=True)
+            ax.errorbar(up.mean(), ret.mean(), xerr=up.std(), yerr=ret.std(), fmt="s" if rule == "PG" else "o",
+                        capsize=3, label=rule, color="black" if rule == "PG" else None)
+        ax.axhspan(pg_mean - pg_std, pg_mean + pg_std, color="grey", alpha=0.15)
+        ax.set_title(f"{setup}: {label}")
+        ax.set_xlabel("total uploads")
+        ax.set_ylabel("final return (last 10 iterations)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    for fmt in ("png", "svg"):
+        fig.savefig(os.path.join(args.out, f"pareto.{fmt}"), dpi=110)
+    print(f"figure: {os.path.join(args.out, 'pareto.png')}")
+
+
+if __name__ == "__main__":
+    main()
