@@ -212,7 +212,7 @@ coopnav-multiagent-M5-critic:
   policy_kwargs: "dict(net_arch=[50, 20], activation_fn=nn.ReLU, optimizer_class=th.optim.Adam)"
   env_kwargs: {N: 5, reward: lapg, max_cycles: 20, reward_coefs: [1.0, 0.5, 0.2, 0.1, 0.05]}
   vec_env_wrapper: sb3_lapg.zoo.wrappers.agent_learners
-  learning_rate: 0.003
+  learning_rate: 0.003            # 1e-3 here: -9.22 +- 0.09 after 150 iterations, at random (docs/reproduction.md)
   baseline: critic
   n_steps: 200
   gamma: 0.99

@@ -1,0 +1,30 @@
+algo: lapg
+entry: coopnav-parallel-M2-critic
+conf_file: /work/main/zoo_configs/lapg.yml
+source: /work/main/zoo_configs/lapg.yml:151
+seed: 4
+n_timesteps: 120000
+overrides: {}
+estimator: gpomdp
+entry_as_read:
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 2
+  n_timesteps: 120000
+  policy: MlpPolicy
+  policy_kwargs: dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.Adam)
+  env_kwargs:
+    N: 2
+    reward: lapg
+    max_cycles: 20
+  vec_env_wrapper:
+  - sb3_lapg.zoo.wrappers.learner_reward_scales:
+      reward_scales:
+      - 1.0
+      - 0.2
+  learning_rate: 0.003
+  baseline: critic
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+  D: 10
+  sigma2: 0.0
