@@ -28,6 +28,8 @@ RULES: dict[str, dict] = {
     "stale+D̄ ξ=1/D": dict(xi=1 / D, max_staleness=D),
     "same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample"),
     "same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample"),
+    "same-sample ξ=1/(10D)": dict(xi=1 / (10 * D), innovation="same_sample"),
+    "same-sample ξ=1/(30D)": dict(xi=1 / (30 * D), innovation="same_sample"),
     "same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", max_staleness=D),
 }
 SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)"}
@@ -64,11 +66,20 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default=os.path.join("runs", "pareto"))
+    parser.add_argument("--rules", nargs="+", default=None, choices=list(RULES),
+                        help="run only these rules; the other rules' rows are kept from <out>/pareto.csv")
     args = parser.parse_args()
-    jobs = [(s, r, seed) for seed in args.seeds for s in SETUPS for r in RULES]
+    rules = args.rules or list(RULES)
+    jobs = [(s, r, seed) for seed in args.seeds for s in SETUPS for r in rules]
     with mp.get_context("spawn").Pool(args.jobs) as pool:
         rows = list(pool.imap_unordered(one_run, jobs))
     os.makedirs(args.out, exist_ok=True)
+    previous = os.path.join(args.out, "pareto.csv")
+    if args.rules and os.path.exists(previous):
+        with open(previous, newline="") as file:
+            kept = [r for r in csv.DictReader(file) if r["rule"] not in rules]
+        rows += [{**r, "seed": int(r["seed"]), "final_return": float(r["final_return"]),
+                  "total_uploads": int(r["total_uploads"]), "iterations": int(r["iterations"])} for r in kept]
     with open(os.path.join(args.out, "pareto.csv"), "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -88,6 +99,8 @@ def main() -> None:
         pg_uploads = np.mean([r["total_uploads"] for r in pg])
         for rule in RULES:
             runs = [r for r in rows if r["setup"] == setup and r["rule"] == rule]
+            if not runs:
+                continue
             ret = np.array([r["final_return"] for r in runs])
             up = np.array([r["total_uploads"] for r in runs])
             close = abs(ret.mean() - pg_mean) <= pg_std
