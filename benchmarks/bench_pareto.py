@@ -3,9 +3,10 @@ and homogeneous learners — a Pareto plot per set-up.
 
 Rules: PG (DistPG, every learner every iteration); LAPG with the paper's stale innovation (eq. (15)), with a
 staleness bound D̄ = D, with the same-sample innovation (``innovation="same_sample"``) and both; ξ ∈ {1/D, 1/(3D)}.
-Set-ups: ``coopnav-multiagent-M2-critic`` (heterogeneous: c = (1, 0.2)) and CartPole-v1 with 5 equal learners and
-the package defaults (homogeneous). The final return is the mean over a run's last 10 iterations of the learners'
-mean return (scaled, for Cooperative Navigation), then mean ± std over seeds.
+Set-ups: ``coopnav-multiagent-M2-critic`` (heterogeneous: c = (1, 0.2)), CartPole-v1 with 5 equal learners and
+the package defaults (homogeneous), and the same with reward scales c = (1, 0.5, 0.2, 0.1, 0.05). The final
+return is the mean over a run's last 10 iterations of the learners' mean return (scaled by c_m where there are
+scales), then mean ± std over seeds.
 
     python benchmarks/bench_pareto.py [--seeds 0 1 2] [--jobs 2] [--out docs/results/pareto]
 """
@@ -32,7 +33,9 @@ RULES: dict[str, dict] = {
     "same-sample ξ=1/(30D)": dict(xi=1 / (30 * D), innovation="same_sample"),
     "same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", max_staleness=D),
 }
-SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)"}
+SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)",
+          "CartPole-v1-c": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)"}
+CARTPOLE_SCALES = (1.0, 0.5, 0.2, 0.1, 0.05)
 CARTPOLE_STEPS = 60_000
 
 
@@ -47,9 +50,13 @@ def one_run(args: tuple[str, str, int]) -> dict:
     th.set_num_threads(1)
     warnings.filterwarnings("ignore")
     algo = "distpg" if rule == "PG" else "lapg"
-    if setup == "CartPole-v1":  # the defaults, equal learners
+    if setup.startswith("CartPole-v1"):  # the defaults; equal learners, or reward scales c_m
+        from sb3_lapg.wrappers import make_learner_vec_env
+
         cls = DistPG if algo == "distpg" else LAPG
-        model = cls("MlpPolicy", "CartPole-v1", seed=seed, **RULES[rule])
+        env = "CartPole-v1" if setup == "CartPole-v1" else make_learner_vec_env(
+            "CartPole-v1", len(CARTPOLE_SCALES), reward_scales=list(CARTPOLE_SCALES), seed=seed)
+        model = cls("MlpPolicy", env, seed=seed, **RULES[rule])
         model.learn(CARTPOLE_STEPS)
     else:
         experiment = load_experiment(packaged_config(algo), setup, algo)
@@ -67,17 +74,19 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default=os.path.join("runs", "pareto"))
     parser.add_argument("--rules", nargs="+", default=None, choices=list(RULES),
-                        help="run only these rules; the other rules' rows are kept from <out>/pareto.csv")
+                        help="run only these rules; the other rows are kept from <out>/pareto.csv")
+    parser.add_argument("--setups", nargs="+", default=None, choices=list(SETUPS),
+                        help="run only these set-ups; the other rows are kept from <out>/pareto.csv")
     args = parser.parse_args()
-    rules = args.rules or list(RULES)
-    jobs = [(s, r, seed) for seed in args.seeds for s in SETUPS for r in rules]
+    rules, setups = args.rules or list(RULES), args.setups or list(SETUPS)
+    jobs = [(s, r, seed) for seed in args.seeds for s in setups for r in rules]
     with mp.get_context("spawn").Pool(args.jobs) as pool:
         rows = list(pool.imap_unordered(one_run, jobs))
     os.makedirs(args.out, exist_ok=True)
     previous = os.path.join(args.out, "pareto.csv")
-    if args.rules and os.path.exists(previous):
+    if (args.rules or args.setups) and os.path.exists(previous):
         with open(previous, newline="") as file:
-            kept = [r for r in csv.DictReader(file) if r["rule"] not in rules]
+            kept = [r for r in csv.DictReader(file) if r["rule"] not in rules or r["setup"] not in setups]
         rows += [{**r, "seed": int(r["seed"]), "final_return": float(r["final_return"]),
                   "total_uploads": int(r["total_uploads"]), "iterations": int(r["iterations"])} for r in kept]
     with open(os.path.join(args.out, "pareto.csv"), "w", newline="") as file:
@@ -92,7 +101,7 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(SETUPS), figsize=(6 * len(SETUPS), 4.5))
+    fig, axes = plt.subplots(1, len(SETUPS), figsize=(5.5 * len(SETUPS), 4.5))
     for ax, (setup, label) in zip(np.atleast_1d(axes), SETUPS.items(), strict=True):
         pg = [r for r in rows if r["setup"] == setup and r["rule"] == "PG"]
         pg_mean, pg_std = np.mean([r["final_return"] for r in pg]), np.std([r["final_return"] for r in pg])
