@@ -34,7 +34,9 @@ RULES: dict[str, dict] = {
     "same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", max_staleness=D),
 }
 SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)",
-          "CartPole-v1-c": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)"}
+          "CartPole-v1-c": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)",
+          "coopnav-parallel-M2-critic": "heterogeneous (c = 1, 0.2)",
+          "coopnav-multiagent-M5-critic": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)"}
 CARTPOLE_SCALES = (1.0, 0.5, 0.2, 0.1, 0.05)
 CARTPOLE_STEPS = 60_000
 
@@ -77,16 +79,22 @@ def main() -> None:
                         help="run only these rules; the other rows are kept from <out>/pareto.csv")
     parser.add_argument("--setups", nargs="+", default=None, choices=list(SETUPS),
                         help="run only these set-ups; the other rows are kept from <out>/pareto.csv")
+    parser.add_argument("--report-only", action="store_true", help="only redo the table and figure from the CSV")
     args = parser.parse_args()
     rules, setups = args.rules or list(RULES), args.setups or list(SETUPS)
     jobs = [(s, r, seed) for seed in args.seeds for s in setups for r in rules]
-    with mp.get_context("spawn").Pool(args.jobs) as pool:
-        rows = list(pool.imap_unordered(one_run, jobs))
+    if args.report_only:
+        jobs, args.rules, args.setups = [], list(RULES), list(SETUPS)  # keep every row of the CSV
+    rows = []
+    if jobs:
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            rows = list(pool.imap_unordered(one_run, jobs))
     os.makedirs(args.out, exist_ok=True)
     previous = os.path.join(args.out, "pareto.csv")
     if (args.rules or args.setups) and os.path.exists(previous):
         with open(previous, newline="") as file:
-            kept = [r for r in csv.DictReader(file) if r["rule"] not in rules or r["setup"] not in setups]
+            kept = [r for r in csv.DictReader(file)
+                    if args.report_only or r["rule"] not in rules or r["setup"] not in setups]
         rows += [{**r, "seed": int(r["seed"]), "final_return": float(r["final_return"]),
                   "total_uploads": int(r["total_uploads"]), "iterations": int(r["iterations"])} for r in kept]
     with open(os.path.join(args.out, "pareto.csv"), "w", newline="") as file:
@@ -94,15 +102,21 @@ def main() -> None:
         writer.writeheader()
         writer.writerows(sorted(rows, key=lambda r: (r["setup"], r["rule"], r["seed"])))
     print(f"seeds {args.seeds}; final return: mean of the last 10 iterations; mean ± std over seeds")
-    print("| set-up | rule | final return | total uploads | uploads / PG's | within one PG std |")
+    print("| set-up | rule | final return | total uploads | uploads / PG's | ≥ PG − one PG std |")
     print("|---|---|---:|---:|---:|---|")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(SETUPS), figsize=(5.5 * len(SETUPS), 4.5))
-    for ax, (setup, label) in zip(np.atleast_1d(axes), SETUPS.items(), strict=True):
+    shown = [s for s in SETUPS if any(r["setup"] == s for r in rows)]
+    ncols = min(3, len(shown))
+    nrows = -(-len(shown) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.5 * ncols, 4.5 * nrows), squeeze=False)
+    for ax in axes.flat[len(shown):]:
+        ax.set_visible(False)
+    for ax, setup in zip(axes.flat, shown, strict=False):
+        label = SETUPS[setup]
         pg = [r for r in rows if r["setup"] == setup and r["rule"] == "PG"]
         pg_mean, pg_std = np.mean([r["final_return"] for r in pg]), np.std([r["final_return"] for r in pg])
         pg_uploads = np.mean([r["total_uploads"] for r in pg])
@@ -112,7 +126,7 @@ def main() -> None:
                 continue
             ret = np.array([r["final_return"] for r in runs])
             up = np.array([r["total_uploads"] for r in runs])
-            close = abs(ret.mean() - pg_mean) <= pg_std
+            close = ret.mean() >= pg_mean - pg_std  # the goal: not worse than PG by more than its seed std
             print(f"| {setup} | {rule} | {ret.mean():.2f} ± {ret.std():.2f} | {up.mean():.0f} | "
                   f"{up.mean() / pg_uploads:.2f} | {'yes' if close else 'no'} |", flush=True)
             ax.errorbar(up.mean(), ret.mean(), xerr=up.std(), yerr=ret.std(), fmt="s" if rule == "PG" else "o",
