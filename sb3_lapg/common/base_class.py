@@ -725,10 +725,12 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         Both log-probabilities come from one batched forward pass each, over per-weighting parameter sets of the
         same layout, so θ̂_m = θ^k gives ratios of exactly 1 (and the ordinary weights bit for bit).
         """
+        return self._importance_weights(batch, self._check_anchors(anchors), *self._log_prob_function(batch))
+
+    def _importance_weights(self, batch: LearnerBatch, anchors: th.Tensor, log_prob: Any,
+                            observations: Any) -> th.Tensor:
         if batch.importance is None:
             raise ValueError("the batch has no importance terms: build it with importance=True")
-        anchors = self._check_anchors(anchors)
-        log_prob, observations = self._log_prob_function(batch)
 
         def log_probs(params: dict[str, th.Tensor]) -> th.Tensor:  # (G, K, L)
             def per_group(p: dict[str, th.Tensor], obs: Any, actions: th.Tensor) -> th.Tensor:
@@ -752,8 +754,8 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         :param anchors: ``(M, P)`` θ̂_m of every learner.
         """
         anchors = self._check_anchors(anchors)
-        weights = self.importance_weights(batch, anchors)
-        log_prob, observations = self._log_prob_function(batch)
+        log_prob, observations = self._log_prob_function(batch)  # observations preprocessed once for both passes
+        weights = self._importance_weights(batch, anchors, log_prob, observations)
         names = [name for name, _ in self.policy.named_parameters()]
 
         def per_weighting(p: dict[str, th.Tensor], obs: Any, actions: th.Tensor, w: th.Tensor) -> th.Tensor:
@@ -815,8 +817,10 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         try:
             self.policy.optimizer.step()
             overflow = False
-        except (RuntimeError, OverflowError):  # e.g. Adam: "value cannot be converted to type float without overflow"
-            overflow = True
+        except (RuntimeError, OverflowError) as error:
+            if "overflow" not in str(error):  # only an overflow is a non-finite step; anything else is a real error
+                raise
+            overflow = True  # e.g. Adam: "value cannot be converted to type float without overflow"
         self.policy.optimizer.zero_grad(set_to_none=True)
         after = th.nn.utils.parameters_to_vector(params).detach()
         step_sq_norm = float("inf") if overflow else float(((after - before) ** 2).sum())
