@@ -32,17 +32,35 @@ RULES: dict[str, dict] = {
     "same-sample ξ=1/(10D)": dict(xi=1 / (10 * D), innovation="same_sample"),
     "same-sample ξ=1/(30D)": dict(xi=1 / (30 * D), innovation="same_sample"),
     "same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", max_staleness=D),
+    # the movement term: the optimizer's θ differences (the paper's literal ‖θ^{k+1−d} − θ^{k−d}‖²) instead of the
+    # default plain gradient steps ‖α ∇̂^{k−d}‖²
+    "stale ξ=1/D step": dict(xi=1 / D, movement="step"),
+    "same-sample ξ=1/D step": dict(xi=1 / D, innovation="same_sample", movement="step"),
+    "same-sample ξ=1/(10D) step": dict(xi=1 / (10 * D), innovation="same_sample", movement="step"),
 }
 SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)",
           "CartPole-v1-c": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)",
           "coopnav-parallel-M2-critic": "heterogeneous (c = 1, 0.2)",
           "coopnav-multiagent-M5-critic": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)"}
+#: the default set-ups; the others (parallel M = 5 on 5-agent worlds, the variants below) run when named
+DEFAULT_SETUPS = list(SETUPS)
+SETUPS["coopnav-parallel-M5-critic"] = "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05), 5-agent worlds"
+#: variants of a set-up, as a suffix of its name: the leave-one-out baseline of round 1 instead of the critic, or
+#: N = 40 episodes per learner per iteration instead of 10 (same number of iterations, so 4x the samples)
+VARIANTS = {"@loo": "leave-one-out baseline", "@N40": "N = 40"}
+SETUPS.update({f"{s}@loo": f"{label}, leave-one-out baseline" for s, label in list(SETUPS.items())})
+SETUPS.update({f"{s}@N40": f"{label}, N = 40" for s, label in list(SETUPS.items())
+               if s.startswith("coopnav") and "@" not in s})
 CARTPOLE_SCALES = (1.0, 0.5, 0.2, 0.1, 0.05)
 CARTPOLE_STEPS = 60_000
 
 
 def one_run(args: tuple[str, str, int]) -> dict:
-    setup, rule, seed = args
+    name, rule, seed = args
+    setup, _, variant = name.partition("@")
+    overrides = dict(RULES[rule])
+    if variant == "loo":
+        overrides["baseline"] = "leave_one_out"
     import torch as th
 
     from sb3_lapg import LAPG, DistPG
@@ -58,15 +76,17 @@ def one_run(args: tuple[str, str, int]) -> dict:
         cls = DistPG if algo == "distpg" else LAPG
         env = "CartPole-v1" if setup == "CartPole-v1" else make_learner_vec_env(
             "CartPole-v1", len(CARTPOLE_SCALES), reward_scales=list(CARTPOLE_SCALES), seed=seed)
-        model = cls("MlpPolicy", env, seed=seed, **RULES[rule])
+        model = cls("MlpPolicy", env, seed=seed, **overrides)
         model.learn(CARTPOLE_STEPS)
     else:
         experiment = load_experiment(packaged_config(algo), setup, algo)
         env = experiment.make_env(seed)
-        model = experiment.make_model(env, seed=seed, device="cpu", **RULES[rule])
-        model.learn(experiment.n_timesteps)
+        scale = 4 if variant == "N40" else 1  # N = 40 episodes: 4x n_steps, the same number of iterations
+        n_steps = int(experiment.hyperparams["n_steps"]) * scale
+        model = experiment.make_model(env, seed=seed, device="cpu", n_steps=n_steps, **overrides)
+        model.learn(experiment.n_timesteps * scale)
     ledger = model.communication
-    return {"setup": setup, "rule": rule, "seed": seed, "final_return": float(np.mean(ledger.mean_returns[-10:])),
+    return {"setup": name, "rule": rule, "seed": seed, "final_return": float(np.mean(ledger.mean_returns[-10:])),
             "total_uploads": int(ledger.total_uploads), "iterations": int(ledger.n_iterations)}
 
 
@@ -76,31 +96,34 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default=os.path.join("runs", "pareto"))
     parser.add_argument("--rules", nargs="+", default=None, choices=list(RULES),
-                        help="run only these rules; the other rows are kept from <out>/pareto.csv")
+                        help="run only these rules; every row not re-run is kept from <out>/pareto.csv")
     parser.add_argument("--setups", nargs="+", default=None, choices=list(SETUPS),
-                        help="run only these set-ups; the other rows are kept from <out>/pareto.csv")
+                        help="run only these set-ups (default: the five without a variant); the other rows are "
+                        "kept from <out>/pareto.csv")
     parser.add_argument("--report-only", action="store_true", help="only redo the table and figure from the CSV")
     args = parser.parse_args()
-    rules, setups = args.rules or list(RULES), args.setups or list(SETUPS)
+    rules, setups = args.rules or list(RULES), args.setups or DEFAULT_SETUPS
     jobs = [(s, r, seed) for seed in args.seeds for s in setups for r in rules]
     if args.report_only:
-        jobs, args.rules, args.setups = [], list(RULES), list(SETUPS)  # keep every row of the CSV
+        jobs = []  # keep every row of the CSV
     rows = []
     if jobs:
         with mp.get_context("spawn").Pool(args.jobs) as pool:
             rows = list(pool.imap_unordered(one_run, jobs))
     os.makedirs(args.out, exist_ok=True)
     previous = os.path.join(args.out, "pareto.csv")
-    if (args.rules or args.setups) and os.path.exists(previous):
+    if os.path.exists(previous):
         with open(previous, newline="") as file:
-            kept = [r for r in csv.DictReader(file)
-                    if args.report_only or r["rule"] not in rules or r["setup"] not in setups]
+            done = {(s, r, seed) for s, r, seed in jobs}  # rows re-run now replace their old copies
+            kept = [r for r in csv.DictReader(file) if (r["setup"], r["rule"], int(r["seed"])) not in done]
         rows += [{**r, "seed": int(r["seed"]), "final_return": float(r["final_return"]),
                   "total_uploads": int(r["total_uploads"]), "iterations": int(r["iterations"])} for r in kept]
     with open(os.path.join(args.out, "pareto.csv"), "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(sorted(rows, key=lambda r: (r["setup"], r["rule"], r["seed"])))
+    if not rows:
+        raise SystemExit(f"no rows to report: {previous} does not exist; run without --report-only first")
     print(f"seeds {args.seeds}; final return: mean of the last 10 iterations; mean ± std over seeds")
     print("| set-up | rule | final return | total uploads | uploads / PG's | ≥ PG − one PG std |")
     print("|---|---|---:|---:|---:|---|")
