@@ -104,7 +104,7 @@ HYPERPARAM_TYPES: dict[str, str] = {
     "learning_rate": "rate", "n_steps": "int", "gamma": "real", "estimator": "str", "baseline": "baseline",
     "setting": "str", "stats_window_size": "int", "D": "int", "xi": "real_or_none", "sigma2": "real_or_batch",
     "sigma2_coef": "real", "critic_kwargs": "critic", "n_episodes": "int", "movement": "str",
-    "max_staleness": "int_or_none", "innovation": "str", "is_clip": "real_or_none",
+    "max_staleness": "int_or_none", "innovation": "str", "is_clip": "real_or_none", "upload": "str",
 }
 _CAPS = {"n_steps": MAX_N_STEPS, "D": MAX_HISTORY, "stats_window_size": MAX_HISTORY, "n_episodes": MAX_N_STEPS}
 

@@ -200,7 +200,7 @@ def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: l
     config = config_for(algo, tmp_path, hp=hp)
     initial = Controller(config).model.parameter_vector()
     with_critics = "baseline=false" not in hp and "baseline=true" not in hp
-    critics = [LearnerStep(config, m).critic_state() for m in range(M)] if with_critics else None
+    critics = [LearnerStep(config, m).local_state() for m in range(M)] if with_critics else None
     sim = simulate(config, record=True)
     single = _replay(config, [learner.rollouts for learner in sim.learners], initial, critics)
     ours = sim.controller.model

@@ -70,17 +70,17 @@ def test_critic_state_size_and_round_trip(tmp_path: Path) -> None:
     config = config_for(tmp_path)
     ctrl = Controller(config)
     a, b = LearnerStep(config, 0), LearnerStep(config, 1)
-    assert ctrl.critic_size == a.critic_size == CRITIC_SIZE
-    assert th.isnan(ctrl.model.learner_critic_states).all() and ctrl.critic(0) is None
-    state = a.critic_state()
+    assert ctrl.local_state_size == a.local_state_size == CRITIC_SIZE
+    assert th.isnan(ctrl.model.learner_local_states).all() and ctrl.local_state(0) is None
+    state = a.local_state()
     assert state.dtype == th.float64 and state.shape == (CRITIC_SIZE,)
     assert th.equal(state[-4:], th.zeros(4, dtype=th.float64))  # no fit yet: Adam's step counts are 0
-    b.restore_critic(state)
-    assert th.equal(b.critic_state(), state)
+    b.restore_local_state(state)
+    assert th.equal(b.local_state(), state)
     assert all(th.equal(p, q) for p, q in zip(a.model.critics.parameters(), b.model.critics.parameters(), strict=True))
     # a run without critics has none to send or restore
     plain = Controller(config_for(tmp_path / "plain", hp=BASE_HP))
-    assert plain.critic_size == 0 and plain.critic(0) is None
+    assert plain.local_state_size == 0 and plain.local_state(0) is None
     assert plain.header(checkpoint=True).flags & FLAG_CHECKPOINT == 0
 
 
@@ -109,18 +109,18 @@ def test_simulated_resume_with_critics_equals_uninterrupted_run(tmp_path: Path) 
     assert th.equal(ours.lagged_gradients, theirs.lagged_gradients)
     assert np.array_equal(ours.communication.uploads, theirs.communication.uploads)
     for m in range(M):
-        state = straight.learners[m].critic_state()
-        assert th.equal(resumed.learners[m].critic_state(), state)
+        state = straight.learners[m].local_state()
+        assert th.equal(resumed.learners[m].local_state(), state)
         # the final checkpoint holds the learners' final critics, exactly
-        assert th.equal(ours.learner_critic_states[m], state) and th.equal(theirs.learner_critic_states[m], state)
+        assert th.equal(ours.learner_local_states[m], state) and th.equal(theirs.learner_local_states[m], state)
         assert state[-2] == 3 * ITERATIONS  # n_epochs Adam steps per iteration: every fit happened once
-    assert th.equal(checkpoint_of(tmp_path / "resumed").learner_critic_states, theirs.learner_critic_states)
+    assert th.equal(checkpoint_of(tmp_path / "resumed").learner_local_states, theirs.learner_local_states)
     # the critics moved: the comparison is not between untouched initialisations
-    fresh = LearnerStep(config_for(tmp_path / "fresh"), 0).critic_state()
-    assert not th.equal(fresh[:97], straight.learners[0].critic_state()[:97])
+    fresh = LearnerStep(config_for(tmp_path / "fresh"), 0).local_state()
+    assert not th.equal(fresh[:97], straight.learners[0].local_state()[:97])
     # control: resuming without the checkpoint's critics (learners keep fresh ones) changes the run
     ctrl = Controller(config_for(tmp_path / "amnesic"), str(tmp_path / "amnesic" / CHECKPOINT))
-    ctrl.model.learner_critic_states.fill_(float("nan"))
+    ctrl.model.learner_local_states.fill_(float("nan"))
     ctrl.save(str(tmp_path / "amnesic"))
     amnesic = simulate(config_for(tmp_path / "amnesic", resume=True))
     assert not th.equal(amnesic.controller.model.parameter_vector(), theirs.parameter_vector())
@@ -159,7 +159,7 @@ def test_critic_state_is_never_gradient_traffic(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------------ malformed
 def test_malformed_critic_messages_are_refused(tmp_path: Path) -> None:
-    wire = Wire(MessageAuth(None), n_params=10, rule_size=0, dtype=th.float32, n_steps=N_STEPS, critic_size=5)
+    wire = Wire(MessageAuth(None), n_params=10, rule_size=0, dtype=th.float32, n_steps=N_STEPS, local_state_size=5)
     state = th.tensor([0.1, -0.2, 0.3, 0.4, 1.0], dtype=th.float64)
     assert th.equal(wire.open_critic(wire.seal_critic(state, TAG_CRITIC, 1, 0, 2), TAG_CRITIC, 1, 0, 2), state)
     short = receive_buffer(wire.critic_nbytes)
@@ -172,30 +172,30 @@ def test_malformed_critic_messages_are_refused(tmp_path: Path) -> None:
         wire.seal_critic(state.float(), TAG_CRITIC, 1, 0, 2)
     # a run without critics refuses critic messages and a HEADER that asks for one
     plain = Wire(MessageAuth(None), n_params=10, rule_size=0, dtype=th.float32, n_steps=N_STEPS)
-    with pytest.raises(MessageError, match="without critics"):
+    with pytest.raises(MessageError, match="keep no local state"):
         plain.open_critic(th.zeros(40, dtype=th.uint8), TAG_CRITIC, 1, 0, 2)
     config = config_for(tmp_path, hp=BASE_HP)
     header = Controller(config).header().with_flags(FLAG_CHECKPOINT)
     plain = Wire(MessageAuth(None), header.theta.numel(), header.rule_state.size, th.float32, N_STEPS)
-    with pytest.raises(MessageError, match="this run has no critics"):
+    with pytest.raises(MessageError, match="the learners of this run keep none"):
         plain.open_header(plain.seal_header(header, 1), 1)
     # a finite vector of the right size can still be no critic state: the controller checks its layout
     ctrl = Controller(config_for(tmp_path / "critic"))
-    good = LearnerStep(config_for(tmp_path / "critic"), 0).critic_state()
-    ctrl.check_critic(good)
+    good = LearnerStep(config_for(tmp_path / "critic"), 0).local_state()
+    ctrl.check_local_state(good)
     negative = good.clone()
     negative[2 * 113] = -1.0  # a second moment
-    with pytest.raises(MessageError, match="invalid critic state: .*negative second moments"):
-        ctrl.check_critic(negative)
+    with pytest.raises(MessageError, match="invalid local state: .*negative second moments"):
+        ctrl.check_local_state(negative)
     fractional = good.clone()
     fractional[-2] = 0.5  # the last step count (the target scale comes after it)
-    with pytest.raises(MessageError, match="invalid critic state: .*step counts"):
-        ctrl.store_critic(0, fractional)
+    with pytest.raises(MessageError, match="invalid local state: .*step counts"):
+        ctrl.store_local_state(0, fractional)
     negative_scale = good.clone()
     negative_scale[-1] = -2.0
-    with pytest.raises(MessageError, match="invalid critic state: .*target scale"):
-        ctrl.store_critic(0, negative_scale)
-    assert ctrl.critic(0) is None  # nothing was stored
+    with pytest.raises(MessageError, match="invalid local state: .*target scale"):
+        ctrl.store_local_state(0, negative_scale)
+    assert ctrl.local_state(0) is None  # nothing was stored
 
 
 class NaNCritic:
@@ -269,10 +269,10 @@ def test_controller_refuses_a_non_finite_critic(tmp_path: Path, capfd: pytest.Ca
     assert th.equal(ctrl.model.parameter_vector(), reference.controller.model.parameter_vector())
     assert th.equal(ctrl.model.lagged_gradients, reference.controller.model.lagged_gradients)
     saved = checkpoint_of(tmp_path / "run")
-    assert th.equal(saved.learner_critic_states, reference.controller.model.learner_critic_states)
-    assert bool(th.isfinite(saved.learner_critic_states).all())
-    assert th.equal(saved.learner_critic_states[0], steps[0].critic_state())
-    assert saved.learner_critic_states[1][-2] == 3 * 2  # the state it sent at iteration 2
+    assert th.equal(saved.learner_local_states, reference.controller.model.learner_local_states)
+    assert bool(th.isfinite(saved.learner_local_states).all())
+    assert th.equal(saved.learner_local_states[0], steps[0].local_state())
+    assert saved.learner_local_states[1][-2] == 3 * 2  # the state it sent at iteration 2
 
 
 def test_loops_with_critics_resume_exactly(tmp_path: Path) -> None:
@@ -285,9 +285,9 @@ def test_loops_with_critics_resume_exactly(tmp_path: Path) -> None:
     assert th.equal(ctrl.model.parameter_vector(), straight.controller.model.parameter_vector())
     assert th.equal(ctrl.model.lagged_gradients, straight.controller.model.lagged_gradients)
     for m in range(M):
-        assert th.equal(steps[m].critic_state(), straight.learners[m].critic_state())
-    assert th.equal(checkpoint_of(tmp_path / "run").learner_critic_states,
-                    straight.controller.model.learner_critic_states)
+        assert th.equal(steps[m].local_state(), straight.learners[m].local_state())
+    assert th.equal(checkpoint_of(tmp_path / "run").learner_local_states,
+                    straight.controller.model.learner_local_states)
     rows = read_rows(tmp_path / "run" / "traffic.csv")
     assert int(rows[3]["checkpoint_bytes_down"]) == M * critic_nbytes(CRITIC_SIZE)
 
@@ -311,7 +311,7 @@ def test_torchrun_with_critics_equals_simulation(tmp_path: Path) -> None:
     ours = sim.controller.model
     assert th.equal(dist.parameter_vector(), ours.parameter_vector())
     assert th.equal(dist.lagged_gradients, ours.lagged_gradients)
-    assert th.equal(dist.learner_critic_states, ours.learner_critic_states)
-    assert bool(th.isfinite(dist.learner_critic_states).all())
+    assert th.equal(dist.learner_local_states, ours.learner_local_states)
+    assert bool(th.isfinite(dist.learner_local_states).all())
     assert int(dist_rows[-1]["checkpoint_bytes_up"]) == M * critic_nbytes(CRITIC_SIZE)
 

@@ -200,7 +200,7 @@ def test_torchrun_restart_resumes_from_checkpoint(tmp_path: Path, critics: bool)
     assert th.equal(model.parameter_vector(), straight.controller.model.parameter_vector())
     assert np.array_equal(model.communication.uploads, straight.controller.ledger.uploads)
     if critics:
-        assert th.equal(model.learner_critic_states, straight.controller.model.learner_critic_states)
+        assert th.equal(model.learner_local_states, straight.controller.model.learner_local_states)
         resumed = next(p.name for p in logdir.iterdir() if p.name.startswith("sb3_resumed_at_"))
         resumed_at = int(resumed.rsplit("_", 1)[1])
         # the first iteration after the resume carried one RESTORE per learner

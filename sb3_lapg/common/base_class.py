@@ -52,7 +52,7 @@ from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
-from sb3_lapg.common.rules import CommunicationRule
+from sb3_lapg.common.rules import CommunicationRule, Decision
 from sb3_lapg.validation import check_choice, check_int, check_real, short
 
 SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
@@ -140,6 +140,8 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
     innovation: str = "stale"
     #: the truncation c of the importance weights of the same-sample innovation (``None``: none)
     is_clip: float | None = None
+    #: what a learner uploads relative to (LAPG's ``upload``); models saved before it are "fresh"
+    upload: str = "fresh"
 
     def __init__(
         self,
@@ -217,15 +219,17 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         self.algorithm = type(self).__name__
         #: set by :mod:`sb3_lapg.torchrun` to the run's configuration (saved, checked on resume)
         self.run_fingerprint: dict[str, str] | None = None
-        #: set by :mod:`sb3_lapg.torchrun`'s controller: ``(M, S)`` float64, row m learner m's own critic as it sent it
-        #: at a checkpoint (:meth:`~sb3_lapg.common.critics.LocalCritics.state_vector`), NaN until it did; saved, so a
-        #: resumed run gives every learner its critic back. Empty otherwise (this model's own ``critics`` are used).
-        self.learner_critic_states: th.Tensor = th.empty(0, dtype=th.float64)
+        #: set by :mod:`sb3_lapg.torchrun`'s controller: ``(M, S)`` float64, row m learner m's own local state (its
+        #: critic, its window) as it sent it at a checkpoint (:meth:`local_state_vector`), NaN until it did; saved, so
+        #: a resumed run gives every learner its state back. Empty otherwise (this model's own state is used).
+        self.learner_local_states: th.Tensor = th.empty(0, dtype=th.float64)
         self.layout: LearnerLayout | None = None
         self.communication: CommunicationLedger | None = None
         self.rule: CommunicationRule | None = None
         self._lagged_gradients: th.Tensor | None = None
         self._anchor_parameters: th.Tensor | None = None
+        self._window_sum: th.Tensor | None = None
+        self._window_count: th.Tensor | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -300,6 +304,10 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         if getattr(self, "_anchor_parameters", None) is None:  # files saved before θ̂_m was kept: NaN, "unknown"
             fill = float("nan") if loading_trained else 0.0
             self._anchor_parameters = th.full((self.n_learners, self.n_params), fill, device=self.device)
+        if getattr(self, "_window_sum", None) is None:  # each learner's Σ ∇̂_m(θ^j) and s since its last upload
+            fill = float("nan") if loading_trained and self.upload == "window_mean" else 0.0
+            self._window_sum = th.full((self.n_learners, self.n_params), fill, dtype=th.float64, device=self.device)
+            self._window_count = th.full((self.n_learners,), fill, dtype=th.float64, device=self.device)
 
     @classmethod
     def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto",
@@ -312,26 +320,31 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         """
         model = super().load(path, env=env, device=device, custom_objects=custom_objects,
                              print_system_info=print_system_info, force_reset=force_reset, **kwargs)
+        if "learner_critic_states" in model.__dict__:  # checkpoints of sb3_lapg.torchrun before the window state
+            model.learner_local_states = model.__dict__.pop("learner_critic_states")
         if th.isnan(model._lagged_gradients).any():
             raise ValueError(f"{short(path)} has trained but lacks its lagged gradients (pytorch_variables.pth); "
                              "it cannot be resumed")
         if model.innovation == "same_sample" and th.isnan(model._anchor_parameters).any():
             raise ValueError(f"{short(path)} has trained with innovation='same_sample' but lacks the learners' "
                              "upload points θ̂_m (pytorch_variables.pth); it cannot be resumed")
+        if model.upload == "window_mean" and th.isnan(model._window_count).any():
+            raise ValueError(f"{short(path)} has trained with upload='window_mean' but lacks the learners' gradient "
+                             "windows (pytorch_variables.pth); it cannot be resumed")
         return model
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         if self.critics is not None:  # each learner's V_m and its optimizer: local state, saved, never uploaded
             state_dicts = [*state_dicts, "critics", "critics.optimizer"]
-        variables = [*variables, "_lagged_gradients", "_anchor_parameters"]
-        if self.learner_critic_states.numel() > 0:
-            variables.append("learner_critic_states")
+        variables = [*variables, "_lagged_gradients", "_anchor_parameters", "_window_sum", "_window_count"]
+        if self.learner_local_states.numel() > 0:
+            variables.append("learner_local_states")
         return state_dicts, variables
 
     def _excluded_save_params(self) -> list[str]:
-        # learner_critic_states travels in pytorch_variables.pth (when not empty), never as pickled data
-        return [*super()._excluded_save_params(), "_setting", "_warned", "learner_critic_states"]
+        # learner_local_states travels in pytorch_variables.pth (when not empty), never as pickled data
+        return [*super()._excluded_save_params(), "_setting", "_warned", "learner_local_states"]
 
     # ------------------------------------------------------------------------------------------- parameters
     def parameter_vector(self) -> th.Tensor:
@@ -366,6 +379,56 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         """θ̂_m of learner m, a copy (sent with the lagged gradient to a learner that must resync, when the rule
         uses the same-sample innovation)."""
         return self._anchor_parameters[learner].detach().cpu().clone()
+
+    # ------------------------------------------------------------------------------- learner-local state
+    # What a learner keeps that the controller does not know: its critic V_m with its Adam state, and with
+    # upload="window_mean" its window (Σ_j ∇̂_m(θ^j) and s). One flat float64 vector per learner, so that
+    # sb3_lapg.torchrun can carry it to a checkpoint and back as plain numbers (never a pickle).
+    @property
+    def local_state_size(self) -> int:
+        """S, the length of one learner's :meth:`local_state_vector` (0: the learners keep nothing of their own)."""
+        critic = self.critics.member_state_size if self.critics is not None else 0
+        return critic + (self.n_params + 1 if self.upload == "window_mean" else 0)
+
+    def local_state_vector(self, member: int = 0) -> th.Tensor:
+        """Learner ``member``'s local state, float64 ``(S,)`` on the CPU (a copy): its critic's
+        :meth:`~sb3_lapg.common.critics.LocalCritics.state_vector`, then its window sum and count."""
+        parts = [] if self.critics is None else [self.critics.state_vector(member)]
+        if self.upload == "window_mean":
+            parts += [self._window_sum[member].detach().cpu().double(),
+                      self._window_count[member].detach().cpu().double().reshape(1)]
+        return th.cat(parts) if parts else th.zeros(0, dtype=th.float64)
+
+    def check_local_state(self, vector: th.Tensor) -> None:
+        """Raise ``ValueError`` unless ``vector`` can be one learner's :meth:`local_state_vector`: float64 ``(S,)``,
+        finite, a valid critic state, a window count that is an integer in [0, 2**53]."""
+        size = self.local_state_size
+        if not isinstance(vector, th.Tensor) or vector.dtype != th.float64 or tuple(vector.shape) != (size,):
+            shape = tuple(vector.shape) if isinstance(vector, th.Tensor) else type(vector).__name__
+            raise ValueError(f"a learner's local state must be a float64 vector of shape ({size},); got {shape} "
+                             f"{getattr(vector, 'dtype', None)}")
+        if not bool(th.isfinite(vector).all()):
+            raise ValueError(f"the learner's local state has {int((~th.isfinite(vector)).sum())} non-finite value(s)")
+        critic = self.critics.member_state_size if self.critics is not None else 0
+        if self.critics is not None:
+            self.critics.check_state_vector(vector[:critic].clone())
+        if self.upload == "window_mean":
+            count = float(vector[-1])
+            if count != round(count) or not 0 <= count <= 2.0**53:
+                raise ValueError(f"the learner's window count {count} is not an integer in [0, 2**53]")
+            if count == 0 and bool((vector[critic:-1] != 0).any()):
+                raise ValueError("the learner's window is empty (count 0) but its sum is not zero")
+
+    def load_local_state(self, vector: th.Tensor, member: int = 0) -> None:
+        """Set learner ``member``'s local state from a :meth:`local_state_vector` (checked first: nothing changes
+        when it is invalid)."""
+        self.check_local_state(vector)
+        critic = self.critics.member_state_size if self.critics is not None else 0
+        if self.critics is not None:
+            self.critics.load_state_vector(vector[:critic].clone(), member)
+        if self.upload == "window_mean":
+            self._window_sum[member] = vector[critic:-1].to(self._window_sum.device, self._window_sum.dtype)
+            self._window_count[member] = vector[-1].to(self._window_count.device, self._window_count.dtype)
 
     # ---------------------------------------------------------------------------------------------- rollouts
     def collect_rollouts(
@@ -506,13 +569,18 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         # same-sample innovation, ∇̂_m^IS(θ̂_m) from the same rollout)
         same_sample = self.innovation == "same_sample" and not first
         step = self.learner_step(anchors=self._anchor_parameters if same_sample else None)
-        # communication rule on the innovation δ∇_m^k (tested against the same-sample point when asked); every
-        # learner uploads at k = 1. What is uploaded is δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m) either way.
-        compared = step.reference if same_sample else self._lagged_gradients
-        decision = self.rule.decide(step.fresh, compared, alpha, step.sigma2, first_iteration=first)
+        # each learner tests its innovation with the communication rule (every learner uploads at k = 1) and
+        # prepares δ∇_m^k, the upload relative to the controller's ∇̂_m(θ̂_m)
+        window = (self._window_sum.clone(), self._window_count.clone()) if self.upload == "window_mean" else None
+        decision, innovations = self.decide_uploads(step, self._lagged_gradients, alpha, first)
         # controller: the lagged aggregate, the step, the rule's memory, the ledger
-        self.apply_uploads(Uploads(decision.uploaded, step.fresh - self._lagged_gradients, decision.innovation_sq,
-                                   decision.threshold, step.batch.mean_return, step.sigma2, decision.forced), alpha)
+        try:
+            self.apply_uploads(Uploads(decision.uploaded, innovations, decision.innovation_sq, decision.threshold,
+                                       step.batch.mean_return, step.sigma2, decision.forced), alpha)
+        except NonFiniteError:  # nothing was applied: the learners' windows stay as they were, too
+            if window is not None:
+                self._window_sum, self._window_count = window
+            raise
 
     @property
     def iteration(self) -> int:
@@ -570,6 +638,41 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
                 if v > 0:
                     self.logger.record(f"train/learner_{m}/gradient_snr", float(max(g2 - v, 0.0) / v))
         return LearnerStepResult(batch, fresh, sigma2, reference)
+
+    def decide_uploads(self, step: LearnerStepResult, lagged: th.Tensor, learning_rate: float, first: bool,
+                       rule: CommunicationRule | None = None, learners: list[int] | None = None,
+                       ) -> tuple[Decision, th.Tensor]:
+        """The learners' side of the communication at iteration k, after :meth:`learner_step`: each learner's
+        upload decision and its innovation δ∇_m^k. The same code runs in ``train()`` (all M learners) and in a
+        learner process of :mod:`sb3_lapg.torchrun` (its own row, its own ``rule``).
+
+        The candidate upload u_m is ∇̂_m(θ^k) (``upload="fresh"``) or the mean of learner m's gradients since its last
+        upload (``"window_mean"``; this model's window of learner m is updated, and emptied where m uploads). The
+        rule tests ‖u_m − ∇̂_m(θ̂_m)‖² (``innovation="stale"``) or ‖∇̂_m(θ^k) − ∇̂_m^IS(θ̂_m)‖² (``"same_sample"``,
+        when ``step.reference`` was computed).
+
+        :param step: the learners' :class:`LearnerStepResult` of iteration k.
+        :param lagged: ``(K, P)`` ∇̂_m(θ̂_m), the last upload of each learner (the controller's copy).
+        :param learning_rate: α^k, as broadcast.
+        :param first: k = 1 of Algorithm 2 (every learner uploads).
+        :param rule: the rule to apply (default: this model's).
+        :param learners: which learners the K rows are (default: all, in order).
+        :return: the decision and ``(K, P)`` δ∇_m^k = u_m − ∇̂_m(θ̂_m) (rows of silent learners are not sent).
+        """
+        candidate = step.fresh
+        if self.upload == "window_mean":
+            self._window_sum += step.fresh.to(self._window_sum.dtype)
+            self._window_count += 1.0
+            candidate = (self._window_sum / self._window_count[:, None]).to(step.fresh.dtype)
+        same_sample = step.reference is not None
+        tested, compared = (step.fresh, step.reference) if same_sample else (candidate, lagged)
+        decision = (rule or self.rule).decide(tested, compared, learning_rate, step.sigma2, first_iteration=first,
+                                              learners=learners)
+        if self.upload == "window_mean":
+            mask = th.as_tensor(decision.uploaded, device=self._window_sum.device)
+            self._window_sum[mask] = 0.0
+            self._window_count[mask] = 0.0
+        return decision, candidate - lagged.to(candidate.device, candidate.dtype)
 
     def _log_entropy(self) -> None:
         """``train/learner_<m>/entropy``: the mean entropy of learner m's action distribution over its rollout (the

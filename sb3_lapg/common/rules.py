@@ -21,6 +21,9 @@ MOVEMENTS = ("step", "gradient")
 #: the point ∇̂_m(θ^k) is compared with: the stale upload ∇̂_m(θ̂_m) (eq. (15)), or the importance-weighted gradient
 #: of the same batch at θ̂_m (LASG's same-sample rule)
 INNOVATIONS = ("stale", "same_sample")
+#: what a learner uploads relative to: its fresh gradient ∇̂_m(θ^k) (the paper's), or the mean of its fresh gradients
+#: over the iterations since its last upload (every sample it drew then counts, not only the last batch's)
+UPLOADS = ("fresh", "window_mean")
 
 
 @dataclass
@@ -218,6 +221,11 @@ def validate_rule_args(D: int, xi: float | None, sigma2: float | str, sigma2_coe
         except ValueError:
             raise ValueError(f"sigma2={short(sigma2)} is invalid: it must be 'batch' or a finite number >= 0") from None
     check_real("sigma2_coef", sigma2_coef, low=0.0)
+
+
+def validate_upload(upload: str) -> str:
+    """``upload`` checked: one of :data:`UPLOADS`."""
+    return check_choice("upload", upload, UPLOADS)
 
 
 def validate_innovation(innovation: str, is_clip: float | None) -> tuple[str, float | None]:

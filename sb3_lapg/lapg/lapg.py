@@ -11,7 +11,13 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
 from sb3_lapg.common.estimators import Estimator
-from sb3_lapg.common.rules import MOVEMENTS, LAPGCondition, validate_innovation, validate_rule_args
+from sb3_lapg.common.rules import (
+    MOVEMENTS,
+    LAPGCondition,
+    validate_innovation,
+    validate_rule_args,
+    validate_upload,
+)
 from sb3_lapg.validation import check_choice, check_int
 
 
@@ -86,6 +92,17 @@ class LAPG(AggregatedPolicyGradient):
         ratios (as truncated SVRPG-style estimators do), which bounds the variance at the price of a bias (measured
         against enumeration in ``tests/test_same_sample.py``). ``None`` (default) or ``inf``: no truncation,
         unbiased
+    :param upload: what learner m uploads, as the innovation relative to the controller's copy ∇̂_m(θ̂_m):
+        ``"fresh"`` (default, the paper's): its mini-batch gradient of this iteration, δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m).
+        ``"window_mean"`` (not in the paper): the mean ḡ_m = (1/s) Σ_{j=k−s+1..k} ∇̂_m(θ^j) of its gradients over the s
+        iterations since its last upload, δ∇_m^k = ḡ_m − ∇̂_m(θ̂_m). A silent learner's batches then still count,
+        and the stale gradient the controller keeps for it averages s batches' noise instead of freezing one
+        batch's. Each ∇̂_m(θ^j) is unbiased for ∇L_m(θ^j), so ḡ_m is unbiased for the window's mean gradient (a
+        delayed gradient, as a stale one is). The learner keeps the running sum and s locally (saved with the
+        model; in :mod:`sb3_lapg.torchrun` sent with its checkpoint state). With ``innovation="stale"`` the test
+        is on the upload itself, ‖ḡ_m − ∇̂_m(θ̂_m)‖²; with ``"same_sample"`` the test is unchanged (it measures how
+        far the gradient moved since θ̂_m, on the current batch). Messages and their sizes are those of
+        ``"fresh"``
     :param setting: ``"auto"`` (multi-agent for an agent-grouped VecEnv, else parallel), ``"parallel"`` or
         ``"multi_agent"``
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
@@ -122,6 +139,7 @@ class LAPG(AggregatedPolicyGradient):
         max_staleness: int | None = None,
         innovation: str = "stale",
         is_clip: float | None = None,
+        upload: str = "fresh",
         setting: str = "auto",
         n_envs: int | None = None,
         n_episodes: int | None = None,
@@ -141,6 +159,7 @@ class LAPG(AggregatedPolicyGradient):
         self.movement = check_choice("movement", movement, MOVEMENTS)
         self.max_staleness = None if max_staleness is None else check_int("max_staleness", max_staleness, 1)
         self.innovation, self.is_clip = validate_innovation(innovation, is_clip)
+        self.upload = validate_upload(upload)
         super().__init__(
             policy,
             env,

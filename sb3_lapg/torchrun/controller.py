@@ -61,14 +61,14 @@ class Controller:
             _check_same_run(self.model.run_fingerprint, config.fingerprint(), checkpoint)
         self.n_params = self.model.n_params
         self.theta_dtype = next(self.model.policy.parameters()).dtype
-        critics = self.model.critics
-        #: S, one learner's critic state (0: no critics); the controller's own stacked critics only size and check it
-        self.critic_size = critics.member_state_size if critics is not None else 0
-        if self.critic_size and tuple(self.model.learner_critic_states.shape) != (config.n_learners,
-                                                                                 self.critic_size):
+        #: S, one learner's local state (0: the learners keep none); the controller's own model only sizes and
+        #: checks it
+        self.local_state_size = self.model.local_state_size
+        if self.local_state_size and tuple(self.model.learner_local_states.shape) != (config.n_learners,
+                                                                                      self.local_state_size):
             # NaN: "not collected yet" (a fresh run, or a checkpoint written before the learners' first CRITIC)
-            self.model.learner_critic_states = th.full((config.n_learners, self.critic_size), float("nan"),
-                                                       dtype=th.float64)
+            self.model.learner_local_states = th.full((config.n_learners, self.local_state_size), float("nan"),
+                                                      dtype=th.float64)
 
     @property
     def ledger(self) -> CommunicationLedger:
@@ -93,14 +93,14 @@ class Controller:
     def header(self, checkpoint: bool = False) -> Header:
         """θ^k and the trigger's controller-side inputs for the next iteration k (α as ``learn()`` would set it).
 
-        :param checkpoint: iteration k will be checkpointed: with critics, the learners are asked for theirs.
+        :param checkpoint: iteration k will be checkpointed: the learners are asked for their local states.
         """
         model = self.model
         # learn() sets the progress after the iteration's rollout: count the M·N·T samples it will bring
         expected = model.num_timesteps + self.config.n_learners * self.config.n_steps
         alpha = model.set_round_learning_rate(1.0 - expected / self.config.n_timesteps)
         flags = FLAG_FORCE_UPLOAD if self.iterations_done == 0 else 0
-        if checkpoint and self.critic_size:
+        if checkpoint and self.local_state_size:
             flags |= FLAG_CHECKPOINT
         return Header(self.iterations_done + 1, flags, alpha, model.rule.state_vector(),
                       model.parameter_vector().cpu())
@@ -109,23 +109,23 @@ class Controller:
         """The controller's ∇̂_m(θ̂_m) of learner m (sent on a resync)."""
         return self.model.lagged_gradient(learner)
 
-    def check_critic(self, state: th.Tensor) -> None:
-        """Raise :class:`MessageError` unless ``state`` is a valid critic state of one learner of this run."""
+    def check_local_state(self, state: th.Tensor) -> None:
+        """Raise :class:`MessageError` unless ``state`` is a valid local state of one learner of this run."""
         try:
-            self.model.critics.check_state_vector(state)
-        except (AttributeError, ValueError) as error:  # AttributeError: the run has no critics
-            raise MessageError(f"invalid critic state: {error}") from None
+            self.model.check_local_state(state)
+        except ValueError as error:
+            raise MessageError(f"invalid local state: {error}") from None
 
-    def store_critic(self, learner: int, state: th.Tensor) -> None:
-        """Keep learner m's critic state (from its CRITIC) for the next checkpoint and a resume."""
-        self.check_critic(state)
-        self.model.learner_critic_states[learner] = state
+    def store_local_state(self, learner: int, state: th.Tensor) -> None:
+        """Keep learner m's local state (from its CRITIC) for the next checkpoint and a resume."""
+        self.check_local_state(state)
+        self.model.learner_local_states[learner] = state
 
-    def critic(self, learner: int) -> th.Tensor | None:
-        """Learner m's critic state of the last checkpoint it answered (sent on resume); ``None``: none collected."""
-        if not self.critic_size:
+    def local_state(self, learner: int) -> th.Tensor | None:
+        """Learner m's local state of the last checkpoint it answered (sent on resume); ``None``: none collected."""
+        if not self.local_state_size:
             return None
-        state = self.model.learner_critic_states[learner]
+        state = self.model.learner_local_states[learner]
         return state.clone() if bool(th.isfinite(state).all()) else None
 
     @property

@@ -45,8 +45,9 @@ def _torch_rng(seed: int) -> Iterator[None]:
 
 class LearnerStep:
     """Learner m: its own environment and policy copy, ∇̂_m(θ̂_m), the last gradient it uploaded, θ̂_m, the
-    parameters it uploaded at (used by the same-sample innovation), and with ``baseline="critic"`` its own critic
-    V_m (fitted here, after the gradient; it leaves only for a checkpoint).
+    parameters it uploaded at (used by the same-sample innovation), and its local state: with ``baseline="critic"``
+    its own critic V_m (fitted here, after the gradient), with ``upload="window_mean"`` its window of gradients since
+    its last upload (both leave only for a checkpoint).
 
     :meth:`step` is one iteration of Algorithm 2 at the learner: sample N·T steps under θ^k, compute
     ∇̂_m = ∇̂_{N,T} L_m(θ^k) (eq. (9)) with the algorithm's own estimator, evaluate the LAPG condition (eq. (15))
@@ -78,23 +79,25 @@ class LearnerStep:
         return self.rule.state_size
 
     @property
-    def critic_size(self) -> int:
-        """S, the size of this learner's critic state (0: ``baseline`` is not ``"critic"``)."""
-        critics = self.model.critics
-        return critics.member_state_size if critics is not None else 0
+    def local_state_size(self) -> int:
+        """S, the size of this learner's local state (0: it keeps none)."""
+        return self.model.local_state_size
 
-    def critic_state(self) -> th.Tensor:
-        """V_m and its Adam state as a float64 vector (sent to the controller for a checkpoint)."""
-        if self.model.critics is None:
-            raise RuntimeError(f"learner {self.learner} has no critic (baseline is not 'critic')")
-        return self.model.critics.state_vector()
+    def local_state(self) -> th.Tensor:
+        """What this learner keeps that the controller does not know, as a float64 vector (sent to the controller
+        for a checkpoint): its critic V_m with its Adam state, and with ``upload="window_mean"`` its window."""
+        if not self.local_state_size:
+            raise RuntimeError(f"learner {self.learner} keeps no local state (baseline is not 'critic' and upload is "
+                               "not 'window_mean')")
+        return self.model.local_state_vector()
 
-    def restore_critic(self, state: th.Tensor) -> None:
-        """Replace V_m and its Adam state by the checkpoint's (on a resume); ``ValueError`` if it is not a valid
-        state of this learner's critic (nothing is changed then)."""
-        if self.model.critics is None:
-            raise ValueError(f"learner {self.learner} has no critic (baseline is not 'critic')")
-        self.model.critics.load_state_vector(state)
+    def restore_local_state(self, state: th.Tensor) -> None:
+        """Replace this learner's local state by the checkpoint's (on a resume); ``ValueError`` if it is not a valid
+        local state of this learner (nothing is changed then)."""
+        if not self.local_state_size:
+            raise ValueError(f"learner {self.learner} keeps no local state (baseline is not 'critic' and upload is "
+                             "not 'window_mean')")
+        self.model.load_local_state(state)
 
     @property
     def same_sample(self) -> bool:
@@ -135,13 +138,13 @@ class LearnerStep:
             own = model.learner_step(anchors=self.anchor[None] if same_sample else None)
         except NonFiniteError as error:
             raise NonFiniteError(error.what, header.iteration, self.learner) from None
-        compared = own.reference if same_sample else self.lagged[None]
-        decision = self.rule.decide(own.fresh, compared, header.learning_rate, own.sigma2, first_iteration=first,
-                                    learners=[self.learner])
+        # the upload decision and δ∇_m^k: the same code as train()
+        decision, innovations = model.decide_uploads(own, self.lagged[None], header.learning_rate, first,
+                                                     rule=self.rule, learners=[self.learner])
         uploaded = bool(decision.uploaded[0])
         innovation = None
         if uploaded:
-            innovation = own.fresh[0] - self.lagged
+            innovation = innovations[0]
             # the controller adds δ∇_m to its copy; doing the same here keeps both copies bit-identical
             self.lagged = self.lagged + innovation
             self.anchor = model.parameter_vector().to(self.anchor.dtype)  # θ̂_m = θ^k, as the controller records

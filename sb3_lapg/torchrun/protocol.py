@@ -14,15 +14,16 @@ REPORT      m → controller  k, the "I upload" flag, timesteps, mean return,   
                             ‖δ∇_m^k‖² and the trigger's right-hand side
 PAYLOAD     m → controller  only when m uploads: the innovation δ∇_m^k              4 · P
 RESTORE     controller → m  only with ``FLAG_RESTORE`` (a resumed run): learner m's  8 · S
-                            critic state from the checkpoint
-CRITIC      m → controller  only with ``FLAG_CHECKPOINT``: m's critic state after   8 · S
+                            local state from the checkpoint
+CRITIC      m → controller  only with ``FLAG_CHECKPOINT``: m's local state after    8 · S
                             iteration k, for the checkpoint
 ==========  ==============  ======================================================  ==========================
 
 P is the number of actor parameters (θ), R the size of the rule's state (D for LAPG, 0 for DistPG); θ and the
-gradients travel in the policy's dtype (4 bytes for float32). S is the size of one learner's critic state with
-``baseline="critic"`` (:meth:`~sb3_lapg.common.critics.LocalCritics.state_vector`: parameters, Adam's moments and
-step counts, float64 so that the float32 values travel exactly); RESTORE and CRITIC are checkpoint traffic, counted
+gradients travel in the policy's dtype (4 bytes for float32). S is the size of one learner's local state
+(:meth:`~sb3_lapg.common.base_class.AggregatedPolicyGradient.local_state_vector`: with ``baseline="critic"`` its
+critic's parameters, Adam's moments and step counts; with ``upload="window_mean"`` its window's gradient sum and
+count; float64, so that float32 values travel exactly); RESTORE and CRITIC are checkpoint traffic, counted
 apart from the gradient traffic (they never carry a gradient, and the ledger never sees them). A skipped upload
 costs one 48-byte REPORT and no gradient bytes. Each message type has its own tag, and messages of one tag between
 two ranks arrive in order, so a late message is recognised by the k it carries (REPORT) or by the REPORT it follows
@@ -55,8 +56,8 @@ FLAG_FORCE_UPLOAD = 1  # k = 1 of Algorithm 2: every learner uploads
 FLAG_RESYNC = 2  # a LAGGED (and, same-sample innovation, an ANCHOR) message follows: the learner's ∇̂_m(θ̂_m)
 #                 (and θ̂_m) are replaced by the controller's
 FLAG_STOP = 4  # training is over: the learner exits
-FLAG_CHECKPOINT = 8  # iteration k is checkpointed: after its REPORT (and PAYLOAD) the learner sends its CRITIC
-FLAG_RESTORE = 16  # a RESTORE message follows (after LAGGED): the learner's critic is replaced by the checkpoint's
+FLAG_CHECKPOINT = 8  # iteration k is checkpointed: after its REPORT (and PAYLOAD) the learner sends a CRITIC
+FLAG_RESTORE = 16  # a RESTORE message follows (after LAGGED): the learner's local state is replaced by the checkpoint's
 _CRITIC_FLAGS = FLAG_CHECKPOINT | FLAG_RESTORE
 _ALL_FLAGS = FLAG_FORCE_UPLOAD | FLAG_RESYNC | FLAG_STOP | _CRITIC_FLAGS
 #: iterations are float64 fields on the wire: integers up to 2**53 are exact
@@ -143,9 +144,9 @@ def unpack_report(buffer: th.Tensor) -> Report:
     return Report(int(v[0]), bool(v[1]), int(v[2]), float(v[3]), float(v[4]), float(v[5]))
 
 
-def critic_nbytes(critic_size: int) -> int:
+def critic_nbytes(local_state_size: int) -> int:
     """Bytes of a CRITIC or RESTORE message: S float64 values."""
-    return 8 * critic_size
+    return 8 * local_state_size
 
 
 def _itemsize(dtype: th.dtype) -> int:
@@ -199,15 +200,15 @@ class Wire:
     :param rule_size: R.
     :param dtype: θ's dtype.
     :param n_steps: the steps one learner samples per iteration (the only valid REPORT ``timesteps``).
-    :param critic_size: S, the size of one learner's critic state (0: the run has no critics, and a HEADER that
-        asks for one is refused).
+    :param local_state_size: S, the size of one learner's local state (0: the learners keep none, and a HEADER
+        that asks for it is refused).
     """
 
     def __init__(self, auth: MessageAuth, n_params: int, rule_size: int, dtype: th.dtype, n_steps: int,
-                 critic_size: int = 0) -> None:
+                 local_state_size: int = 0) -> None:
         self.auth = auth
-        self.critic_size = critic_size
-        self.critic_nbytes = critic_nbytes(critic_size) + auth.overhead
+        self.local_state_size = local_state_size
+        self.critic_nbytes = critic_nbytes(local_state_size) + auth.overhead
         self.n_params = n_params
         self.rule_size = rule_size
         self.dtype = dtype
@@ -230,9 +231,9 @@ class Wire:
 
     def seal_critic(self, state: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
         """A CRITIC (``kind=TAG_CRITIC``, learner → controller) or RESTORE (``TAG_RESTORE``) message of iteration k:
-        a float64 critic state's raw bytes."""
-        if state.dtype != th.float64 or tuple(state.shape) != (self.critic_size,):
-            raise ValueError(f"a critic state must be float64 of shape ({self.critic_size},); got "
+        a float64 local state's raw bytes."""
+        if state.dtype != th.float64 or tuple(state.shape) != (self.local_state_size,):
+            raise ValueError(f"a learner's local state must be float64 of shape ({self.local_state_size},); got "
                              f"{tuple(state.shape)} {state.dtype}")
         return self.auth.seal(as_bytes(state), kind, sender, receiver, iteration)
 
@@ -251,9 +252,9 @@ class Wire:
             raise MessageError("HEADER has a non-integer iteration or non-finite fields")
         if fields[1] != int(fields[1]) or int(fields[1]) & ~_ALL_FLAGS or fields[1] < 0:
             raise MessageError(f"HEADER has unknown flags {fields[1]!r}")
-        if int(fields[1]) & _CRITIC_FLAGS and self.critic_size == 0:
-            raise MessageError("HEADER asks for a critic state, but this run has no critics (baseline is not "
-                               "'critic')")
+        if int(fields[1]) & _CRITIC_FLAGS and self.local_state_size == 0:
+            raise MessageError("HEADER asks for a learner's local state, but the learners of this run keep none "
+                               "(baseline is not 'critic' and upload is not 'window_mean')")
         header = unpack_header(body, self.rule_size, self.dtype)
         if not bool(th.isfinite(header.theta).all()):
             raise MessageError("HEADER's θ is not finite")
@@ -270,11 +271,12 @@ class Wire:
         return vector
 
     def open_critic(self, message: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
-        """The finite float64 ``(S,)`` critic state of a CRITIC or RESTORE message of iteration k (its layout is
-        checked by :meth:`~sb3_lapg.common.critics.LocalCritics.check_state_vector` where it is used)."""
+        """The finite float64 ``(S,)`` local state of a CRITIC or RESTORE message of iteration k (its layout is
+        checked by :meth:`~sb3_lapg.common.base_class.AggregatedPolicyGradient.check_local_state` where it is
+        used)."""
         what = "CRITIC" if kind == TAG_CRITIC else "RESTORE"
-        if self.critic_size == 0:
-            raise MessageError(f"a {what} message in a run without critics")
+        if self.local_state_size == 0:
+            raise MessageError(f"a {what} message in a run whose learners keep no local state")
         message = self._body(message, self.critic_nbytes, what)
         state = self.auth.open(message, kind, sender, receiver, iteration).clone().view(th.float64)
         if not bool(th.isfinite(state).all()):

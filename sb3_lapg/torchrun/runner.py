@@ -11,11 +11,12 @@ Controller, iteration k (learners it considers *in*):
    A learner whose connection failed is *dead* (gloo cannot reconnect a rank within a process group).
 3. The update of :meth:`Controller.update`, a CSV row, a checkpoint every ``checkpoint_every`` iterations.
 
-With ``baseline="critic"`` every learner owns its critic V_m (:class:`LearnerStep`). A HEADER of an iteration that
-will be checkpointed carries ``FLAG_CHECKPOINT``, and each learner answers with a CRITIC message (its critic state)
-after its REPORT and PAYLOAD; the controller keeps the last one of each learner and writes them into the
-checkpoint. The first HEADER of a resumed run carries ``FLAG_RESTORE`` and a RESTORE message with the learner's
-critic state of the checkpoint. Both are counted as checkpoint traffic, apart from the gradient traffic.
+A learner may keep state the controller does not know, its *local state* (:class:`LearnerStep`): its critic V_m with
+``baseline="critic"``, its window of gradients since its last upload with ``upload="window_mean"``. Then a HEADER of
+an iteration that will be checkpointed carries ``FLAG_CHECKPOINT``, and each learner answers with a CRITIC message
+(its local state) after its REPORT and PAYLOAD; the controller keeps the last one of each learner and writes them
+into the checkpoint. The first HEADER of a resumed run carries ``FLAG_RESTORE`` and a RESTORE message with the
+learner's local state of the checkpoint. Both are counted as checkpoint traffic, apart from the gradient traffic.
 
 An *out* learner that answers again (a stalled process that resumes, a slow one) is readmitted at the next
 iteration: its late messages are drained and discarded, and its next HEADER carries ``FLAG_RESYNC`` with the
@@ -116,7 +117,7 @@ class _Channel:
     asked: int = 0  # k of the last HEADER sent: the only iteration it may report on
     forced: bool = False  # whether that HEADER forced the upload
     critic_due: bool = False  # whether that HEADER asked for a CRITIC after the REPORT (and PAYLOAD)
-    restore: bool = False  # whether the next HEADER restores the learner's critic (a resumed run)
+    restore: bool = False  # whether the next HEADER restores the learner's local state (a resumed run)
     innovation: th.Tensor | None = None  # a PAYLOAD whose CRITIC is awaited
     answered: bool = True  # whether that HEADER was answered (no answer is due before the first HEADER)
     sends: list[Pending] = field(default_factory=list)
@@ -141,11 +142,11 @@ class ControllerLoop:
         self.log = log
         self.store = store
         self.wire = Wire(auth or MessageAuth(None), controller.n_params, controller.rule_size,
-                         controller.theta_dtype, config.n_steps, controller.critic_size)
+                         controller.theta_dtype, config.n_steps, controller.local_state_size)
         self.events: queue.Queue[int] = queue.Queue()
         fresh = controller.iterations_done == 0  # both sides start from ∇̂_m(θ̂_m) = 0
-        # a resumed run's learners are new processes: they get the checkpoint's critics (where one was collected)
-        self.channels = [_Channel(rank=m + 1, synced=fresh, restore=not fresh and controller.critic(m) is not None)
+        # a resumed run's learners are new processes: they get their checkpointed local states (where collected)
+        self.channels = [_Channel(rank=m + 1, synced=fresh, restore=not fresh and controller.local_state(m) is not None)
                          for m in range(config.n_learners)]
         for m in range(config.n_learners):
             self._post(m, "report")
@@ -192,7 +193,7 @@ class ControllerLoop:
                 ch.innovation = self.wire.open_vector(data, TAG_PAYLOAD, ch.rank, 0, ch.report.iteration)
             else:
                 critic = self.wire.open_critic(data, TAG_CRITIC, ch.rank, 0, ch.report.iteration)
-                self.ctrl.check_critic(critic)
+                self.ctrl.check_local_state(critic)
         except (AuthError, MessageError) as error:
             self._refuse(m, k, waiting, kind, error)
             return
@@ -238,7 +239,7 @@ class ControllerLoop:
     def _send(self, m: int, tensor: th.Tensor, tag: int) -> None:
         ch = self.channels[m]
         ch.sends = [p for p in ch.sends if not p.done.is_set()]
-        if tag == TAG_RESTORE:  # only then the keyword: a transport of a run without critics needs none
+        if tag == TAG_RESTORE:  # only then the keyword: a transport of a run without local states needs none
             ch.sends.append(self.transport.send(tensor, ch.rank, tag, checkpoint=True))
         else:
             ch.sends.append(self.transport.send(tensor, ch.rank, tag))
@@ -250,7 +251,7 @@ class ControllerLoop:
         for m, ch in enumerate(self.channels):
             if ch.state != "in":
                 continue
-            restore = self.ctrl.critic(m) if ch.restore else None
+            restore = self.ctrl.local_state(m) if ch.restore else None
             flags = (0 if ch.synced else FLAG_RESYNC) | (0 if restore is None else FLAG_RESTORE)
             self._send(m, self.wire.seal_header(header.with_flags(flags), ch.rank), TAG_HEADER)
             if not ch.synced:
@@ -345,12 +346,12 @@ def _check_answer(ch: _Channel, report: Report) -> None:
 @dataclass
 class Exchange:
     """What the learners sent at one iteration: reports, the innovations of those in M^k, the traffic, and the
-    critic states of a checkpointed iteration (``FLAG_CHECKPOINT``)."""
+    learners' local states of a checkpointed iteration (``FLAG_CHECKPOINT``)."""
 
     reports: dict[int, Report]
     innovations: dict[int, th.Tensor]
     traffic: Traffic
-    critics: dict[int, th.Tensor] = field(default_factory=dict)
+    local_states: dict[int, th.Tensor] = field(default_factory=dict)
 
 
 def controller_iteration(ctrl: Controller, log: RunLog, config: RunConfig,
@@ -358,14 +359,14 @@ def controller_iteration(ctrl: Controller, log: RunLog, config: RunConfig,
     """One iteration at the controller, whatever carries the messages: HEADER out and answers in (``exchange``),
     the update (:meth:`Controller.update`), a CSV row, and a checkpoint every ``checkpoint_every`` iterations (and
     after this one when ``checkpoint``). The HEADER already says whether the iteration is checkpointed, so that
-    the learners send their critics with their answers."""
+    the learners send their local states with their answers."""
     start = time.monotonic()
     save = checkpoint or ctrl.checkpoint_due(ctrl.iterations_done + 1)
     header = ctrl.header(checkpoint=save)
     answers = exchange(header)
     result = ctrl.update(header, answers.reports, answers.innovations)
-    for learner, state in answers.critics.items():  # a learner that missed this one keeps its previous state
-        ctrl.store_critic(learner, state)
+    for learner, state in answers.local_states.items():  # a learner that missed this one keeps its previous state
+        ctrl.store_local_state(learner, state)
     log.write(result, ctrl.model.num_timesteps, answers.traffic, time.monotonic() - start)
     if save:
         ctrl.save(config.logdir)
@@ -403,7 +404,7 @@ class LearnerLoop:
         self.rank = step.learner + 1
         self.dtype = next(step.model.policy.parameters()).dtype
         self.wire = Wire(auth or MessageAuth(None), step.n_params, rule_size, self.dtype, config.n_steps,
-                         step.critic_size)
+                         step.local_state_size)
         self.sends: list[Pending] = []
 
     def _controller_finished(self) -> bool:
@@ -475,7 +476,7 @@ class LearnerLoop:
                 state = self._open(lambda raw=raw, k=k: wire.open_critic(raw, TAG_RESTORE, 0, self.rank, k),
                                    "RESTORE")
                 try:
-                    self.step.restore_critic(state)
+                    self.step.restore_local_state(state)
                 except ValueError as error:
                     raise LearnerExit(1, f"learner {m}: refused a malformed RESTORE from the controller ({error}); "
                                          "exiting") from None
@@ -490,9 +491,9 @@ class LearnerLoop:
             if innovation is not None:
                 self.sends.append(self.transport.send(
                     wire.seal_vector(innovation, TAG_PAYLOAD, self.rank, 0, header.iteration), 0, TAG_PAYLOAD))
-            if header.flags & FLAG_CHECKPOINT:  # the critic after iteration k, for the controller's checkpoint
+            if header.flags & FLAG_CHECKPOINT:  # the local state after iteration k, for the controller's checkpoint
                 self.sends.append(self.transport.send(
-                    wire.seal_critic(self.step.critic_state(), TAG_CRITIC, self.rank, 0, header.iteration), 0,
+                    wire.seal_critic(self.step.local_state(), TAG_CRITIC, self.rank, 0, header.iteration), 0,
                     TAG_CRITIC, checkpoint=True))
 
 
@@ -545,10 +546,10 @@ class SimulatedLinks:
         self.ctrl, self.learners, self.link, self.drop = ctrl, learners, link, drop or {}
         fresh = ctrl.iterations_done == 0
         self.synced = [fresh] * len(learners)
-        self.restore = [not fresh and ctrl.critic(m) is not None for m in range(len(learners))]
+        self.restore = [not fresh and ctrl.local_state(m) is not None for m in range(len(learners))]
         self.traffic: list[Traffic] = []
         self.wire = Wire(auth or MessageAuth(None), ctrl.n_params, ctrl.rule_size, ctrl.theta_dtype,
-                         ctrl.config.n_steps, ctrl.critic_size)
+                         ctrl.config.n_steps, ctrl.local_state_size)
 
     def __call__(self, header: Header) -> Exchange:
         traffic, link, wire, k = Traffic(), self.link, self.wire, header.iteration
@@ -563,7 +564,7 @@ class SimulatedLinks:
             if m in self.drop.get(k, set()):
                 self.synced[m] = False
                 continue
-            restore = self.ctrl.critic(m) if self.restore[m] else None
+            restore = self.ctrl.local_state(m) if self.restore[m] else None
             flags = (0 if self.synced[m] else FLAG_RESYNC) | (0 if restore is None else FLAG_RESTORE)
             opened = wire.open_header(carry("down", wire.seal_header(header.with_flags(flags), rank)), rank)
             if not self.synced[m]:
@@ -576,7 +577,7 @@ class SimulatedLinks:
                 self.synced[m] = True
             if restore is not None:
                 message = carry("down", wire.seal_critic(restore, TAG_RESTORE, 0, rank, k), checkpoint=True)
-                learner.restore_critic(wire.open_critic(message, TAG_RESTORE, 0, rank, k))
+                learner.restore_local_state(wire.open_critic(message, TAG_RESTORE, 0, rank, k))
             self.restore[m] = False
             report, innovation = learner.step(opened)
             reports[m] = wire.open_report(carry("up", wire.seal_report(report, rank)), rank)
@@ -584,7 +585,7 @@ class SimulatedLinks:
                 payload = carry("up", wire.seal_vector(innovation, TAG_PAYLOAD, rank, 0, k))
                 innovations[m] = wire.open_vector(payload, TAG_PAYLOAD, rank, 0, k)
             if opened.flags & FLAG_CHECKPOINT:
-                message = carry("up", wire.seal_critic(learner.critic_state(), TAG_CRITIC, rank, 0, k), checkpoint=True)
+                message = carry("up", wire.seal_critic(learner.local_state(), TAG_CRITIC, rank, 0, k), checkpoint=True)
                 critics[m] = wire.open_critic(message, TAG_CRITIC, rank, 0, k)
         self.traffic.append(traffic)
         return Exchange(reports, innovations, traffic, critics)
