@@ -37,6 +37,12 @@ RULES: dict[str, dict] = {
     "stale ξ=1/D step": dict(xi=1 / D, movement="step"),
     "same-sample ξ=1/D step": dict(xi=1 / D, innovation="same_sample", movement="step"),
     "same-sample ξ=1/(10D) step": dict(xi=1 / (10 * D), innovation="same_sample", movement="step"),
+    # upload="window_mean": a learner uploads the mean of its gradients since its last upload
+    "window stale ξ=1/D": dict(xi=1 / D, upload="window_mean"),
+    "window same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean"),
+    "window same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample", upload="window_mean"),
+    "window same-sample ξ=3/D": dict(xi=3 / D, innovation="same_sample", upload="window_mean"),
+    "window same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean", max_staleness=D),
 }
 SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)",
           "CartPole-v1-c": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)",
@@ -124,9 +130,9 @@ def main() -> None:
         writer.writerows(sorted(rows, key=lambda r: (r["setup"], r["rule"], r["seed"])))
     if not rows:
         raise SystemExit(f"no rows to report: {previous} does not exist; run without --report-only first")
-    print(f"seeds {args.seeds}; final return: mean of the last 10 iterations; mean ± std over seeds")
-    print("| set-up | rule | final return | total uploads | uploads / PG's | ≥ PG − one PG std |")
-    print("|---|---|---:|---:|---:|---|")
+    print("final return: mean of the last 10 iterations; mean ± std over seeds")
+    print("| set-up | rule | seeds | final return | total uploads | uploads / PG's | ≥ PG − one PG std |")
+    print("|---|---|---:|---:|---:|---:|---|")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -150,7 +156,7 @@ def main() -> None:
             ret = np.array([r["final_return"] for r in runs])
             up = np.array([r["total_uploads"] for r in runs])
             close = ret.mean() >= pg_mean - pg_std  # the goal: not worse than PG by more than its seed std
-            print(f"| {setup} | {rule} | {ret.mean():.2f} ± {ret.std():.2f} | {up.mean():.0f} | "
+            print(f"| {setup} | {rule} | {len(runs)} | {ret.mean():.2f} ± {ret.std():.2f} | {up.mean():.0f} | "
                   f"{up.mean() / pg_uploads:.2f} | {'yes' if close else 'no'} |", flush=True)
             ax.errorbar(up.mean(), ret.mean(), xerr=up.std(), yerr=ret.std(), fmt="s" if rule == "PG" else "o",
                         capsize=3, label=rule, color="black" if rule == "PG" else None)

@@ -100,6 +100,19 @@ def same_sample_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     return {"dist": root / "dist", "sim": root / "sim"}
 
 
+WINDOW_HP = [*SAME_SAMPLE_HP, "upload=window_mean"]
+
+
+@pytest.fixture(scope="module")
+def window_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """LAPG with upload=window_mean (and the same-sample test), distributed and simulated."""
+    root = tmp_path_factory.mktemp("window")
+    done = torchrun(run_args("lapg", root / "dist", hp=WINDOW_HP), root)
+    assert done.returncode == 0, done.stderr[-3000:]
+    simulate(config_for("lapg", root / "sim", hp=WINDOW_HP))
+    return {"dist": root / "dist", "sim": root / "sim"}
+
+
 @pytest.fixture(scope="module")
 def distpg_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("distpg")
@@ -152,6 +165,25 @@ def test_same_sample_distributed_run_equals_simulation(same_sample_runs: dict[st
     assert [int(r["bytes_down"]) for r in dist_rows] == down and [int(r["bytes_up"]) for r in dist_rows] == up
 
 
+def test_window_mean_distributed_run_equals_simulation(window_runs: dict[str, Path]) -> None:
+    """upload=window_mean over torch.distributed: the same decisions and bit-identical θ and lagged gradients as the
+    simulation; each learner's window reaches the checkpoint as its local state (sum, then count), the same in
+    both; the gradient traffic is that of the plain upload (a window is never sent on its own)."""
+    dist_rows, sim_rows = (read_rows(window_runs[key] / "traffic.csv") for key in ("dist", "sim"))
+    pattern = masks(dist_rows)
+    assert pattern == masks(sim_rows) and any(p != "1" * M for p in pattern[1:]), pattern
+    dist_model, sim_model = (load(window_runs[key], WINDOW_HP) for key in ("dist", "sim"))
+    assert dist_model.upload == "window_mean"
+    assert th.equal(dist_model.parameter_vector(), sim_model.parameter_vector())
+    assert th.equal(dist_model.lagged_gradients, sim_model.lagged_gradients)
+    states = dist_model.learner_local_states
+    assert states.shape == (M, dist_model.n_params + 1) and th.equal(states, sim_model.learner_local_states)
+    counts = states[:, -1]
+    assert bool(((counts >= 0) & (counts == counts.round())).all())
+    down, up = _expected_bytes(dist_rows, dist_model.n_params, rule_size=dist_model.D)
+    assert [int(r["bytes_down"]) for r in dist_rows] == down and [int(r["bytes_up"]) for r in dist_rows] == up
+
+
 def test_only_the_controller_writes_the_run_directory(lapg_runs: dict[str, Path]) -> None:
     """Learners write nothing into -f: the run directory holds the controller's files only."""
     logdir = lapg_runs["dist"]
@@ -160,13 +192,13 @@ def test_only_the_controller_writes_the_run_directory(lapg_runs: dict[str, Path]
     assert sorted(path.name for path in (logdir / "pids").iterdir()) == ["rank0"]
 
 
-def _replay(config, rollouts: list[list], initial_theta: th.Tensor, critics: list[th.Tensor] | None = None) -> LAPG:
-    """Drive the single-process algorithm's train() with the learners' recorded rollouts (and, with critics, the
-    learners' initial critics as the members of train()'s stacked one)."""
+def _replay(config, rollouts: list[list], initial_theta: th.Tensor, states: list[th.Tensor] | None = None) -> LAPG:
+    """Drive the single-process algorithm's train() with the learners' recorded rollouts (and, where the learners
+    keep local state, their initial states, e.g. critics as the members of train()'s stacked one)."""
     model = build_model(config, SpacesVecEnv(config.n_learners, *probe_spaces(config)))
     model.set_parameter_vector(initial_theta.clone())
-    for m, state in enumerate(critics or []):
-        model.critics.load_state_vector(state, member=m)
+    for m, state in enumerate(states or []):
+        model.load_local_state(state, member=m)
     model.set_logger(Logger(folder=None, output_formats=[]))
     buffer = model.rollout_buffer
     for k in range(len(rollouts[0])):
@@ -194,15 +226,18 @@ def _replay(config, rollouts: list[list], initial_theta: th.Tensor, critics: lis
     ("lapg", [*LAPG_HP, "baseline=true"]),
     ("lapg", SAME_SAMPLE_HP),
     ("lapg", [*SAME_SAMPLE_HP, "baseline=true", "estimator=reinforce", "max_staleness=3"]),
+    ("lapg", [*LAPG_HP, "upload=window_mean"]),
+    ("lapg", [*SAME_SAMPLE_HP, "upload=window_mean"]),
+    ("lapg", [f"n_steps={N_STEPS}", "xi=0.1", "innovation=same_sample", "upload=window_mean"]),  # + critics
 ])
 def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: list[str]) -> None:
     """Given the learners' rollouts, the distributed code's decisions and θ are those of LAPG/DistPG.train()."""
     config = config_for(algo, tmp_path, hp=hp)
     initial = Controller(config).model.parameter_vector()
-    with_critics = "baseline=false" not in hp and "baseline=true" not in hp
-    critics = [LearnerStep(config, m).local_state() for m in range(M)] if with_critics else None
+    learners = [LearnerStep(config, m) for m in range(M)]
+    states = [learner.local_state() for learner in learners] if learners[0].local_state_size else None
     sim = simulate(config, record=True)
-    single = _replay(config, [learner.rollouts for learner in sim.learners], initial, critics)
+    single = _replay(config, [learner.rollouts for learner in sim.learners], initial, states)
     ours = sim.controller.model
     assert np.array_equal(single.communication.uploads, ours.communication.uploads)
     if algo == "lapg":
@@ -218,9 +253,17 @@ def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: l
     th.testing.assert_close(ours.anchor_parameters, single.anchor_parameters, rtol=1e-5, atol=1e-6)
     for m, learner in enumerate(sim.learners):
         assert th.equal(learner.anchor, ours.anchor_parameters[m])
+    if "upload=window_mean" in hp:  # each learner's window: its own, in train() the model's row m
+        u = ours.communication.uploads  # a window of several gradients was uploaded, or one is still open
+        assert ours.upload == "window_mean" and (any(not u[k, m] and u[k + 1:, m].any() for k in range(1, len(u))
+                                                     for m in range(M)) or bool((single._window_count > 0).any()))
+        for m, learner in enumerate(sim.learners):
+            assert th.equal(learner.model._window_count[0], single._window_count[m])
+            th.testing.assert_close(learner.model._window_sum[0], single._window_sum[m], rtol=1e-5, atol=1e-6 * scale)
 
 
-@pytest.mark.parametrize("hp", [LAPG_HP, SAME_SAMPLE_HP], ids=["stale", "same_sample"])
+@pytest.mark.parametrize("hp", [LAPG_HP, SAME_SAMPLE_HP, [*SAME_SAMPLE_HP, "upload=window_mean"]],
+                         ids=["stale", "same_sample", "window_mean"])
 def test_simulated_resume_equals_uninterrupted_run(tmp_path: Path, hp: list[str]) -> None:
     """A checkpoint holds everything: stop after 3 iterations, resume, and end exactly where a straight run ends."""
     straight = simulate(config_for("lapg", tmp_path / "straight", hp=hp))
@@ -238,6 +281,9 @@ def test_simulated_resume_equals_uninterrupted_run(tmp_path: Path, hp: list[str]
     assert int(rows[3]["bytes_down"]) - int(rows[4]["bytes_down"]) == M * vectors * vector_nbytes(p)
     for m, learner in enumerate(resumed.learners):
         assert th.equal(learner.anchor, straight.learners[m].anchor)
+        # the learners' windows came back with the checkpoint's local states (RESTORE)
+        assert th.equal(learner.model._window_sum, straight.learners[m].model._window_sum)
+        assert th.equal(learner.model._window_count, straight.learners[m].model._window_count)
 
 
 # --------------------------------------------------------------------------------------------- traffic
