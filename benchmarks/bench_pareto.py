@@ -42,6 +42,8 @@ RULES: dict[str, dict] = {
     "window same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=3/D": dict(xi=3 / D, innovation="same_sample", upload="window_mean"),
+    "window same-sample ξ=10/D": dict(xi=10 / D, innovation="same_sample", upload="window_mean"),
+    "window same-sample ξ=1/(10D)": dict(xi=1 / (10 * D), innovation="same_sample", upload="window_mean"),
     "window same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean", max_staleness=D),
 }
 SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)",
@@ -51,6 +53,7 @@ SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPol
 #: the default set-ups; the others (parallel M = 5 on 5-agent worlds, the variants below) run when named
 DEFAULT_SETUPS = list(SETUPS)
 SETUPS["coopnav-parallel-M5-critic"] = "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05), 5-agent worlds"
+SETUPS["coopnav-parallel-M5-homogeneous-critic"] = "homogeneous (5 equal, 2-agent worlds)"
 #: variants of a set-up, as a suffix of its name: the leave-one-out baseline of round 1 instead of the critic, or
 #: N = 40 episodes per learner per iteration instead of 10 (same number of iterations, so 4x the samples)
 VARIANTS = {"@loo": "leave-one-out baseline", "@N40": "N = 40"}

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import torch as th
 
+from sb3_lapg import LAPG
 from sb3_lapg.torchrun import build_config, simulate
 from sb3_lapg.torchrun.auth import MessageAuth
 from sb3_lapg.torchrun.config import ConfigError
@@ -315,3 +316,27 @@ def test_torchrun_with_critics_equals_simulation(tmp_path: Path) -> None:
     assert bool(th.isfinite(dist.learner_local_states).all())
     assert int(dist_rows[-1]["checkpoint_bytes_up"]) == M * critic_nbytes(CRITIC_SIZE)
 
+
+
+def test_checkpoints_with_the_old_critic_states_name_still_load(tmp_path: Path) -> None:
+    """Checkpoints written before the windows kept the learners' states as ``learner_critic_states``: they load
+    into ``learner_local_states``."""
+    import io
+    import zipfile
+
+    model = LAPG("MlpPolicy", "CartPole-v1", n_envs=M, n_steps=N_STEPS, seed=0)
+    model.learner_local_states = th.arange(2.0 * model.local_state_size, dtype=th.float64).reshape(M, -1)
+    model.save(tmp_path / "new.zip")
+    with zipfile.ZipFile(tmp_path / "new.zip") as zin, zipfile.ZipFile(tmp_path / "old.zip", "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == "pytorch_variables.pth":
+                variables = th.load(io.BytesIO(data), weights_only=False)
+                variables["learner_critic_states"] = variables.pop("learner_local_states")
+                buffer = io.BytesIO()
+                th.save(variables, buffer)
+                data = buffer.getvalue()
+            zout.writestr(item, data)
+    loaded = LAPG.load(tmp_path / "old.zip")
+    assert th.equal(loaded.learner_local_states, model.learner_local_states)
+    assert "learner_critic_states" not in loaded.__dict__

@@ -167,6 +167,22 @@ coopnav-parallel-M2-critic:
   D: 10
   sigma2: 0.0
 
+coopnav-parallel-M5-homogeneous-critic:
+  # Not in the paper: 5 equal learners (all reward scales 1), each its own 2-agent world, N = 10.
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 5
+  n_timesteps: 200000             # K = 200 iterations
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.Adam)"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20}
+  learning_rate: 0.003
+  baseline: critic
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+  D: 10
+  sigma2: 0.0
+
 coopnav-parallel-M5-critic:
   # Fig. 4: 5 learners, each its own 5-agent world (the paper's).
   env_id: sb3_lapg/CooperativeNavigation-v0

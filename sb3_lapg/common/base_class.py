@@ -320,8 +320,6 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         """
         model = super().load(path, env=env, device=device, custom_objects=custom_objects,
                              print_system_info=print_system_info, force_reset=force_reset, **kwargs)
-        if "learner_critic_states" in model.__dict__:  # checkpoints of sb3_lapg.torchrun before the window state
-            model.learner_local_states = model.__dict__.pop("learner_critic_states")
         if th.isnan(model._lagged_gradients).any():
             raise ValueError(f"{short(path)} has trained but lacks its lagged gradients (pytorch_variables.pth); "
                              "it cannot be resumed")
@@ -332,6 +330,15 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
             raise ValueError(f"{short(path)} has trained with upload='window_mean' but lacks the learners' gradient "
                              "windows (pytorch_variables.pth); it cannot be resumed")
         return model
+
+    @property
+    def learner_critic_states(self) -> th.Tensor:
+        """The former name of :attr:`learner_local_states` (what checkpoints written before the windows hold)."""
+        return self.learner_local_states
+
+    @learner_critic_states.setter
+    def learner_critic_states(self, value: th.Tensor) -> None:
+        self.learner_local_states = value
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()

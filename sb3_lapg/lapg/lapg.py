@@ -82,8 +82,9 @@ class LAPG(AggregatedPolicyGradient):
         (the parameters at m's last upload, which m knows) estimated from the current batch with importance
         weights ρ_{0:t} = Π_{τ≤t} π(a_τ|s_τ; θ̂_m)/π(a_τ|s_τ; θ^k) (G(PO)MDP: per decision; REINFORCE: the whole
         episode's), so the two gradients share the batch's sampling noise, which largely cancels in
-        ‖∇̂_m(θ^k) − ∇̂_m^IS(θ̂_m)‖². Only the test changes: the upload is still δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m),
-        so the controller's aggregate, the messages and their sizes are those of ``"stale"``. It costs one batched
+        ‖∇̂_m(θ^k) − ∇̂_m^IS(θ̂_m)‖². Only the test changes: the upload is still δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m)
+        (with ``upload="fresh"``), so the controller's aggregate, the messages and their sizes are those of
+        ``"stale"``. It costs one batched
         vjp (and two forward passes) per iteration over the learners' parameter sets; no extra samples. A
         baseline enters as −ρ_{0:τ} b_τ (G(PO)MDP) or inside the whole-episode weight (REINFORCE), and keeps the
         estimate unbiased; in the multi-agent setting learner m's ratios are those of the joint policy. The logged
