@@ -9,6 +9,9 @@ Each algorithm is built with NOTHING set but the env id and the seed —
 (:data:`SCORE_RANGES`); the check asks LAPG's mean to be at least A2C's minus 10 % of that range.
 
     python benchmarks/bench_defaults.py [--seeds 0 1 2] [--jobs 2] [--tasks CartPole-v1 ...] [--out results.csv]
+
+``--algos lapg --lapg innovation:same_sample ...`` re-runs LAPG alone with some arguments set (a candidate default,
+read like ``-params``, never evaluated); the other rows are then kept from ``--out``.
 """
 
 from __future__ import annotations
@@ -27,8 +30,8 @@ SCORE_RANGES = {"CartPole-v1": (22.0, 500.0), "Acrobot-v1": (-500.0, -60.0), "Pe
 ALGOS = ("a2c", "lapg", "distpg")
 
 
-def one_run(args: tuple[str, str, int, int]) -> dict:
-    task, algo, seed, eval_episodes = args
+def one_run(args: tuple[str, str, int, int, dict]) -> dict:
+    task, algo, seed, eval_episodes, lapg_kwargs = args
     import gymnasium as gym
     import torch as th
     from stable_baselines3 import A2C
@@ -41,7 +44,7 @@ def one_run(args: tuple[str, str, int, int]) -> dict:
     warnings.filterwarnings("ignore")
     cls = {"a2c": A2C, "lapg": LAPG, "distpg": DistPG}[algo]
     start = time.perf_counter()
-    model = cls("MlpPolicy", task, seed=seed).learn(BUDGETS[task])
+    model = cls("MlpPolicy", task, seed=seed, **(lapg_kwargs if algo == "lapg" else {})).learn(BUDGETS[task])
     seconds = time.perf_counter() - start
     eval_env = Monitor(gym.make(task))
     eval_env.reset(seed=10_000 + seed)
@@ -60,10 +63,26 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default=None, help="also write every run's row to this CSV")
+    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS),
+                        help="run only these; the rows of the others are kept from --out")
+    parser.add_argument("--lapg", nargs="*", default=[], metavar="KEY:VALUE",
+                        help="LAPG arguments for a candidate default, e.g. innovation:same_sample")
     args = parser.parse_args()
-    jobs = [(t, a, s, args.eval_episodes) for s in args.seeds for t in args.tasks for a in ALGOS]
+    from sb3_lapg.config import check_hyperparam, parse_override
+
+    lapg_kwargs = dict(parse_override(item, "--lapg") for item in args.lapg)
+    for key, value in lapg_kwargs.items():
+        check_hyperparam(key, value)
+    jobs = [(t, a, s, args.eval_episodes, lapg_kwargs) for s in args.seeds for t in args.tasks for a in args.algos]
     with mp.get_context("spawn").Pool(args.jobs) as pool:
         rows = list(pool.imap_unordered(one_run, jobs))
+    if args.out and set(args.algos) != set(ALGOS):
+        with open(args.out, newline="") as file:
+            for r in csv.DictReader(file):
+                if r["algo"] not in args.algos and r["task"] in args.tasks:
+                    rows.append({**r, "seed": int(r["seed"]), "eval": float(r["eval"]),
+                                 "seconds": float(r["seconds"]),
+                                 "upload_fraction": float(r["upload_fraction"]) if r["upload_fraction"] else ""})
     if args.out:
         with open(args.out, "w", newline="") as file:
             writer = csv.DictWriter(file, fieldnames=list(rows[0]))
