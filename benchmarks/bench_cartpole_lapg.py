@@ -36,8 +36,8 @@ DEFAULT_METHODS = ("distpg", "lapg", "lapg-literal")
 def run(cls, kwargs, seed: int, args, csv_path: str) -> dict:
     env = make_learner_vec_env("CartPole-v1", len(SCALES), reward_scales=SCALES, seed=seed,
                                env_kwargs=dict(max_episode_steps=args.horizon))
-    # the paper's optimizer and movement term, as when these figures were taken (the package defaults differ)
-    paper = dict(movement="step") if cls is LAPG else {}
+    # the paper's optimizer, movement term and rule, as when these figures were taken (the package defaults differ)
+    paper = dict(movement="step", innovation="stale", upload="fresh") if cls is LAPG else {}
     model = cls("MlpPolicy", env, n_steps=args.episodes * args.horizon, learning_rate=args.learning_rate,
                 baseline=bool(not args.no_baseline), estimator=args.estimator, seed=seed,
                 policy_kwargs=dict(net_arch=[32, 32], optimizer_class=th.optim.SGD,

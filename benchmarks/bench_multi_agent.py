@@ -39,6 +39,7 @@ from sb3_lapg.envs import cooperative_navigation_v0
 
 N_STEPS, HORIZON = 200, 20
 NET = dict(net_arch=[64, 64])
+PAPER_RULE = dict(innovation="stale", upload="fresh")  # the rule these figures were measured with
 
 
 def makers(n_agents: int, n_copies: int) -> dict[str, Callable[[], BaseAlgorithm]]:
@@ -48,9 +49,10 @@ def makers(n_agents: int, n_copies: int) -> dict[str, Callable[[], BaseAlgorithm
     return {
         "A2C shared": lambda: A2C("MlpPolicy", env(), n_steps=N_STEPS, seed=0, policy_kwargs=NET),
         "MultiAgentPolicy": lambda: LAPG("MultiAgentPolicy", env(), n_steps=N_STEPS, learning_rate=1e-3, seed=0,
-                                         baseline=False, policy_kwargs=NET),
+                                         baseline=False, policy_kwargs=NET, **PAPER_RULE),
         "share_parameters": lambda: LAPG("MultiAgentPolicy", env(), n_steps=N_STEPS, learning_rate=1e-3, seed=0,
-                                         baseline=False, policy_kwargs=dict(share_parameters=True, **NET)),
+                                         baseline=False, policy_kwargs=dict(share_parameters=True, **NET),
+                                         **PAPER_RULE),
     }
 
 

@@ -22,26 +22,28 @@ import warnings
 import numpy as np
 
 D = 10
+#: every rule names its innovation and its upload: the package defaults (same_sample, window_mean) are one of them
 RULES: dict[str, dict] = {
     "PG": {},
-    "stale ξ=1/D": dict(xi=1 / D),
-    "stale ξ=1/(3D)": dict(xi=1 / (3 * D)),
-    "stale+D̄ ξ=1/D": dict(xi=1 / D, max_staleness=D),
-    "same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample"),
-    "same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample"),
-    "same-sample ξ=1/(10D)": dict(xi=1 / (10 * D), innovation="same_sample"),
-    "same-sample ξ=1/(30D)": dict(xi=1 / (30 * D), innovation="same_sample"),
-    "same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", max_staleness=D),
+    "stale ξ=1/D": dict(xi=1 / D, innovation="stale", upload="fresh"),
+    "stale ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="stale", upload="fresh"),
+    "stale+D̄ ξ=1/D": dict(xi=1 / D, max_staleness=D, innovation="stale", upload="fresh"),
+    "same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="fresh"),
+    "same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample", upload="fresh"),
+    "same-sample ξ=1/(10D)": dict(xi=1 / (10 * D), innovation="same_sample", upload="fresh"),
+    "same-sample ξ=1/(30D)": dict(xi=1 / (30 * D), innovation="same_sample", upload="fresh"),
+    "same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", max_staleness=D, upload="fresh"),
     # the movement term: the optimizer's θ differences (the paper's literal ‖θ^{k+1−d} − θ^{k−d}‖²) instead of the
     # default plain gradient steps ‖α ∇̂^{k−d}‖²
-    "stale ξ=1/D step": dict(xi=1 / D, movement="step"),
-    "same-sample ξ=1/D step": dict(xi=1 / D, innovation="same_sample", movement="step"),
-    "same-sample ξ=1/(10D) step": dict(xi=1 / (10 * D), innovation="same_sample", movement="step"),
+    "stale ξ=1/D step": dict(xi=1 / D, movement="step", innovation="stale", upload="fresh"),
+    "same-sample ξ=1/D step": dict(xi=1 / D, innovation="same_sample", movement="step", upload="fresh"),
+    "same-sample ξ=1/(10D) step": dict(xi=1 / (10 * D), innovation="same_sample", movement="step", upload="fresh"),
     # upload="window_mean": a learner uploads the mean of its gradients since its last upload
-    "window stale ξ=1/D": dict(xi=1 / D, upload="window_mean"),
+    "window stale ξ=1/D": dict(xi=1 / D, upload="window_mean", innovation="stale"),
     "window same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=3/D": dict(xi=3 / D, innovation="same_sample", upload="window_mean"),
+    "window same-sample ξ=5/D": dict(xi=5 / D, innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=10/D": dict(xi=10 / D, innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=1/(10D)": dict(xi=1 / (10 * D), innovation="same_sample", upload="window_mean"),
     "window same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean", max_staleness=D),

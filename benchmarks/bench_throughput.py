@@ -42,7 +42,9 @@ def main() -> None:
     th.set_num_threads(args.torch_threads)
     total = 20_000 if args.quick else 100_000
     common = dict(n_steps=args.n_steps, seed=0, policy_kwargs=dict(net_arch=[64, 64]))
-    ours = dict(common, baseline=False)  # the actor alone (bench_critic_cost.py measures the critics' share)
+    # the actor alone (bench_critic_cost.py measures the critics' share) and the paper's rule, as measured here
+    ours = dict(common, baseline=False)
+    rule = PAPER_RULE
 
     def env():
         return make_vec_env("CartPole-v1", n_envs=args.n_envs, seed=0)
@@ -50,8 +52,8 @@ def main() -> None:
     makers = {
         "A2C": lambda: A2C("MlpPolicy", env(), **common),
         "DistPG": lambda: DistPG("MlpPolicy", env(), learning_rate=1e-3, **ours),
-        "LAPG": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, **ours),
-        "LAPG sigma2=batch": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, sigma2="batch", **ours),
+        "LAPG": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, **ours, **rule),
+        "LAPG sigma2=batch": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, sigma2="batch", **ours, **rule),
     }
     best = {name: 0.0 for name in makers}
     for _ in range(1 if args.quick else args.repeats):
@@ -65,6 +67,10 @@ def main() -> None:
         multi_agent(args, total)
 
 
+#: the rule these figures were measured with (the paper's; the defaults add one batched vjp per iteration)
+PAPER_RULE = dict(innovation="stale", upload="fresh")
+
+
 def multi_agent(args: argparse.Namespace, total: int) -> None:
     import functools
 
@@ -75,6 +81,7 @@ def multi_agent(args: argparse.Namespace, total: int) -> None:
 
     n_copies, horizon = 16, 20
     common = dict(n_steps=200, seed=0, policy_kwargs=dict(net_arch=[64, 64]))
+    rule = PAPER_RULE
     print(f"\nMulti-agent Cooperative Navigation, {n_copies} copies, max_cycles={horizon}, n_steps=200, "
           f"net 64-64 per agent, {total} agent-steps per measurement")
     print(f"{'N':>2} {'algorithm':<36} {'agent-steps/s':>14} {'ratio to A2C':>13}")
@@ -88,10 +95,10 @@ def multi_agent(args: argparse.Namespace, total: int) -> None:
         makers = {
             "A2C, shared MlpPolicy, our env": lambda ours=ours: A2C("MlpPolicy", ours(), **common),
             "LAPG MultiAgentPolicy, our env": lambda ours=ours: LAPG("MultiAgentPolicy", ours(), learning_rate=1e-3,
-                                                                     baseline=False, **common),
+                                                                     baseline=False, **common, **rule),
             "LAPG MultiAgentPolicy, mpe2 env": lambda theirs=theirs: LAPG("MultiAgentPolicy", theirs(),
                                                                           learning_rate=1e-3, baseline=False,
-                                                                          **common),
+                                                                          **common, **rule),
         }
         best = {name: 0.0 for name in makers}
         for _ in range(1 if args.quick else args.repeats):

@@ -35,8 +35,8 @@ class _Parser(argparse.ArgumentParser):
 def train(cls: type[AggregatedPolicyGradient], iterations: int, seed: int) -> AggregatedPolicyGradient:
     env = make_learner_vec_env("CartPole-v1", len(SCALES), reward_scales=SCALES, seed=seed,
                                env_kwargs=dict(max_episode_steps=100))
-    # the paper's heavy-ball SGD and movement term (docs/benchmarks.md, "LAPG vs DistPG on CartPole-v1")
-    paper = dict(movement="step") if cls is LAPG else {}
+    # the paper's heavy-ball SGD, movement term and rule (docs/benchmarks.md, "LAPG vs DistPG on CartPole-v1")
+    paper = dict(movement="step", innovation="stale", upload="fresh") if cls is LAPG else {}
     model = cls("MlpPolicy", env, n_steps=1000, learning_rate=2.5e-3, baseline=True, seed=seed,
                 policy_kwargs=dict(net_arch=[32, 32], optimizer_class=th.optim.SGD,
                                    optimizer_kwargs=dict(momentum=0.6)), **paper)

@@ -34,10 +34,13 @@ ITERATIONS = 6
 # the paper's heavy-ball SGD and no baseline, the package defaults until 0.2 (the critics: tests below, and
 # tests/test_distributed_critics.py)
 PAPER = ["baseline=false", 'policy_kwargs={"optimizer_class": "SGD", "optimizer_kwargs": {"momentum": 0.6}}']
-LAPG_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1", *PAPER]
+# the paper's rule (the package defaults are the same-sample test and the window-mean upload)
+PAPER_RULE = ["innovation=stale", "upload=fresh"]
+LAPG_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1", *PAPER, *PAPER_RULE]
 # the same-sample innovation is smaller (the batch's noise cancels): xi = 0.1 makes it both upload and skip
-SAME_SAMPLE_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample", "is_clip=5",
-                  *PAPER]
+SAME_SAMPLE_BASE = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample", "is_clip=5",
+                    *PAPER]
+SAME_SAMPLE_HP = [*SAME_SAMPLE_BASE, "upload=fresh"]
 RUN_TIMEOUT_S = 90
 
 
@@ -100,7 +103,7 @@ def same_sample_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     return {"dist": root / "dist", "sim": root / "sim"}
 
 
-WINDOW_HP = [*SAME_SAMPLE_HP, "upload=window_mean"]
+WINDOW_HP = [*SAME_SAMPLE_BASE, "upload=window_mean"]
 
 
 @pytest.fixture(scope="module")
@@ -226,9 +229,9 @@ def _replay(config, rollouts: list[list], initial_theta: th.Tensor, states: list
     ("lapg", [*LAPG_HP, "baseline=true"]),
     ("lapg", SAME_SAMPLE_HP),
     ("lapg", [*SAME_SAMPLE_HP, "baseline=true", "estimator=reinforce", "max_staleness=3"]),
-    ("lapg", [*LAPG_HP, "upload=window_mean"]),
-    ("lapg", [*SAME_SAMPLE_HP, "upload=window_mean"]),
-    ("lapg", [f"n_steps={N_STEPS}", "xi=0.1", "innovation=same_sample", "upload=window_mean"]),  # + critics
+    ("lapg", [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1", *PAPER, "innovation=stale", "upload=window_mean"]),
+    ("lapg", WINDOW_HP),
+    ("lapg", [f"n_steps={N_STEPS}", "xi=0.1"]),  # the defaults: critics, the same-sample test, window-mean uploads
 ])
 def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: list[str]) -> None:
     """Given the learners' rollouts, the distributed code's decisions and θ are those of LAPG/DistPG.train()."""
@@ -253,16 +256,19 @@ def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: l
     th.testing.assert_close(ours.anchor_parameters, single.anchor_parameters, rtol=1e-5, atol=1e-6)
     for m, learner in enumerate(sim.learners):
         assert th.equal(learner.anchor, ours.anchor_parameters[m])
-    if "upload=window_mean" in hp:  # each learner's window: its own, in train() the model's row m
+    if ours.upload == "window_mean":  # each learner's window: its own, in train() the model's row m
         u = ours.communication.uploads  # a window of several gradients was uploaded, or one is still open
-        assert ours.upload == "window_mean" and (any(not u[k, m] and u[k + 1:, m].any() for k in range(1, len(u))
+        assert (any(not u[k, m] and u[k + 1:, m].any() for k in range(1, len(u))
                                                      for m in range(M)) or bool((single._window_count > 0).any()))
         for m, learner in enumerate(sim.learners):
             assert th.equal(learner.model._window_count[0], single._window_count[m])
-            th.testing.assert_close(learner.model._window_sum[0], single._window_sum[m], rtol=1e-5, atol=1e-6 * scale)
+            # a sum of s float32 gradients, each equal up to one rounding at the lagged gradients' scale
+            count = float(single._window_count[m])
+            th.testing.assert_close(learner.model._window_sum[0], single._window_sum[m], rtol=1e-5,
+                                    atol=1e-6 * scale * max(1.0, count))
 
 
-@pytest.mark.parametrize("hp", [LAPG_HP, SAME_SAMPLE_HP, [*SAME_SAMPLE_HP, "upload=window_mean"]],
+@pytest.mark.parametrize("hp", [LAPG_HP, SAME_SAMPLE_HP, WINDOW_HP],
                          ids=["stale", "same_sample", "window_mean"])
 def test_simulated_resume_equals_uninterrupted_run(tmp_path: Path, hp: list[str]) -> None:
     """A checkpoint holds everything: stop after 3 iterations, resume, and end exactly where a straight run ends."""

@@ -37,14 +37,14 @@ from sb3_lapg.torchrun.protocol import (
 from sb3_lapg.torchrun.runlog import RunLog, read_rows
 from sb3_lapg.torchrun.runner import ControllerLoop, LearnerExit, LearnerLoop, open_controller
 from sb3_lapg.torchrun.transport import Pending
-from tests.test_distributed import PAPER, masks, torchrun
+from tests.test_distributed import PAPER, PAPER_RULE, masks, torchrun
 from tests.test_distributed_security import MemoryNetwork, SerialStep
 
 M = 2
 N_STEPS = 64
 ITERATIONS = 6
 EVERY = 2
-BASE_HP = [*PAPER, f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
+BASE_HP = [*PAPER, *PAPER_RULE, f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
 CRITIC_HP = [*BASE_HP, "baseline=critic", 'critic_kwargs={"net_arch": [16], "n_epochs": 3}']
 # a critic of [16] on CartPole's 4 inputs and the time feature: 5·16 + 16 + 16 + 1 = 113 parameters, 2 tensors per
 # layer, and the target scale: S = 3 · 113 + 4 + 1

@@ -26,11 +26,11 @@ from sb3_lapg.torchrun.controller import CHECKPOINT
 from sb3_lapg.torchrun.launch import LocalJob, free_port, spawn_local
 from sb3_lapg.torchrun.protocol import header_nbytes, vector_nbytes
 from sb3_lapg.torchrun.runlog import read_rows
-from tests.test_distributed import PAPER
+from tests.test_distributed import PAPER, PAPER_RULE
 
 M = 2
 N_STEPS = 64
-HP = [*PAPER, f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
+HP = [*PAPER, *PAPER_RULE, f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
 WAIT_S = 90
 
 

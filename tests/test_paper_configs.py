@@ -20,7 +20,7 @@ SETUPS = {
     "coopnav-multiagent-M2": ("multi_agent", 2, [30, 10]),
     "coopnav-multiagent-M5": ("multi_agent", 5, [50, 20]),
 }
-LAPG_ONLY = {"D", "xi", "sigma2", "sigma2_coef", "movement", "max_staleness", "innovation", "is_clip"}
+LAPG_ONLY = {"D", "xi", "sigma2", "sigma2_coef", "movement", "max_staleness", "innovation", "is_clip", "upload"}
 
 
 def read(algo: str) -> dict:

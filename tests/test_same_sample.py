@@ -325,7 +325,7 @@ def test_a_file_without_anchors_cannot_resume(tmp_path) -> None:
     (dict(innovation="same_sample", is_clip=float("nan")), "is_clip=nan is invalid"),
     (dict(innovation="same_sample", is_clip="2"), "is_clip='2' is invalid"),
     (dict(innovation="same_sample", is_clip=True), "is_clip=True is invalid"),
-    (dict(is_clip=2.0), "is_clip=2.0 applies only with innovation='same_sample'"),
+    (dict(innovation="stale", is_clip=2.0), "is_clip=2.0 applies only with innovation='same_sample'"),
 ])
 def test_bad_option_values_are_named(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):

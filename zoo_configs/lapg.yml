@@ -43,6 +43,8 @@ coopnav-parallel-M2:
   D: 10
   sigma2: 0.0
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 coopnav-parallel-M5:
   # Paper: each of the 5 learners solves a 5-agent world. With the 5-agent joint action (a team reward of 5
@@ -65,6 +67,8 @@ coopnav-parallel-M5:
   D: 10
   sigma2: 0.0
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 coopnav-parallel-M5-N5:
   # The paper's M = 5 parallel set-up literally (5-agent worlds); does not learn within 300 iterations here.
@@ -85,6 +89,8 @@ coopnav-parallel-M5-N5:
   D: 10
   sigma2: 0.0
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 # --------------------------------------------------------------------------------------------- multi-agent RL
 # One shared M-agent world; the learners are the agents (own networks, MultiAgentPolicy); agent m's reward is
@@ -105,6 +111,8 @@ coopnav-multiagent-M2:
   D: 10
   sigma2: 0.0
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 coopnav-multiagent-M5:
   # Paper: N = 10 episodes per learner. With one world copy (N = 10) PG stayed flat for 120 iterations here
@@ -124,6 +132,8 @@ coopnav-multiagent-M5:
   D: 10
   sigma2: 0.0
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 coopnav-multiagent-M5-N10:
   # The paper's M = 5 multi-agent set-up literally: one world copy, N = 10 episodes per learner per iteration.
@@ -142,6 +152,8 @@ coopnav-multiagent-M5-N10:
   D: 10
   sigma2: 0.0
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 # ------------------------------------------------------------------ the paper's set-ups with local critics
 # The four set-ups as the paper states them (parallel M = 5 on 5-agent worlds, multi-agent M = 5 with one world copy,
@@ -166,6 +178,8 @@ coopnav-parallel-M2-critic:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean:
+  upload: fresh                   # docs/benchmarks.md compares them on these entries)
 
 coopnav-parallel-M5-homogeneous-critic:
   # Not in the paper: 5 equal learners (all reward scales 1), each its own 2-agent world, N = 10.
@@ -182,6 +196,8 @@ coopnav-parallel-M5-homogeneous-critic:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean:
+  upload: fresh                   # docs/benchmarks.md compares them on these entries)
 
 coopnav-parallel-M5-critic:
   # Fig. 4: 5 learners, each its own 5-agent world (the paper's).
@@ -201,6 +217,8 @@ coopnav-parallel-M5-critic:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean:
+  upload: fresh                   # docs/benchmarks.md compares them on these entries)
 
 coopnav-multiagent-M2-critic:
   # Fig. 5: the 2 agents of one world are the learners.
@@ -218,6 +236,8 @@ coopnav-multiagent-M2-critic:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean:
+  upload: fresh                   # docs/benchmarks.md compares them on these entries)
 
 coopnav-multiagent-M5-critic:
   # Fig. 6: the 5 agents of one world copy, N = 10 (the paper's).
@@ -235,6 +255,8 @@ coopnav-multiagent-M5-critic:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean:
+  upload: fresh                   # docs/benchmarks.md compares them on these entries)
 
 # ------------------------------------------------------------------------- the paper's literal settings
 # stepsize 0.01, no baseline: kept so that the negative result can be re-run (it does not learn).
@@ -254,6 +276,8 @@ coopnav-parallel-M2-paper:
   estimator: gpomdp
   baseline: false                 # the paper's estimator (the package default is the critic)
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 coopnav-multiagent-M2-paper:
   env_id: sb3_lapg/CooperativeNavigation-v0
@@ -269,6 +293,8 @@ coopnav-multiagent-M2-paper:
   estimator: gpomdp
   baseline: false                 # the paper's estimator (the package default is the critic)
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 # ------------------------------------------------------------------------------------- Gymnasium classics
 # M = 5 heterogeneous learners (reward scales), episodes cut at T = 100 (CartPole) / T = 200 (Pendulum).
@@ -289,6 +315,8 @@ CartPole-v1:
   D: 10
   sigma2: 0.0
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh
 
 Pendulum-v1:
   n_envs: 5
@@ -306,3 +334,5 @@ Pendulum-v1:
   D: 10
   sigma2: 0.0
   movement: step                  # the paper's movement term (the package default is 'gradient')
+  innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
+  upload: fresh

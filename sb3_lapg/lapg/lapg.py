@@ -36,6 +36,11 @@ class LAPG(AggregatedPolicyGradient):
 
     The controller steps along the lagged aggregate, θ^{k+1} = θ^k − α Σ_m ∇̂_m(θ̂_m^k) (eqs. (11)–(12)), reusing
     the stale gradients of the learners that stayed silent. Every learner uploads at the first iteration.
+    The paper's rule is ``innovation="stale", upload="fresh"`` (and ``movement="step"`` with its heavy-ball SGD, the
+    ``*-paper`` config entries). The defaults, chosen by the Pareto sweep of ``docs/benchmarks.md``, test the
+    innovation on the current batch (``innovation="same_sample"``) and upload the mean of a learner's gradients since
+    its last upload (``upload="window_mean"``): at the paper's N = 10 the gradients are mostly noise, and these two
+    keep PG's return with 19–34 % of its uploads where the paper's rule needs about 55 %.
     Learners are the sub-envs of the VecEnv (parallel RL) or, with an agent-grouped VecEnv and
     ``"MultiAgentPolicy"``, the agents (multi-agent RL, eq. (3)). Uploads are recorded in ``model.communication``.
 
@@ -76,33 +81,33 @@ class LAPG(AggregatedPolicyGradient):
         gradients). Not in the paper as an option
     :param max_staleness: D̄, a bound on staleness (the clock rule of LAQ/LASG): a learner that has been silent for
         D̄ iterations uploads whatever its innovation. ``None`` (default): no bound, the paper's rule
-    :param innovation: what ∇̂_m(θ^k) is compared with in the test of eq. (15). ``"stale"`` (default, the paper's):
-        ∇̂_m(θ̂_m), the gradient learner m last uploaded, computed on an older batch. ``"same_sample"`` (the
-        policy-gradient analogue of LASG's same-sample rule, not in the paper): ∇̂_m^IS(θ̂_m), the gradient at θ̂_m
-        (the parameters at m's last upload, which m knows) estimated from the current batch with importance
-        weights ρ_{0:t} = Π_{τ≤t} π(a_τ|s_τ; θ̂_m)/π(a_τ|s_τ; θ^k) (G(PO)MDP: per decision; REINFORCE: the whole
-        episode's), so the two gradients share the batch's sampling noise, which largely cancels in
-        ‖∇̂_m(θ^k) − ∇̂_m^IS(θ̂_m)‖². Only the test changes: the upload is still δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m)
-        (with ``upload="fresh"``), so the controller's aggregate, the messages and their sizes are those of
-        ``"stale"``. It costs one batched
-        vjp (and two forward passes) per iteration over the learners' parameter sets; no extra samples. A
-        baseline enters as −ρ_{0:τ} b_τ (G(PO)MDP) or inside the whole-episode weight (REINFORCE), and keeps the
-        estimate unbiased; in the multi-agent setting learner m's ratios are those of the joint policy. The logged
+    :param innovation: what ∇̂_m(θ^k) is compared with in the test of eq. (15). ``"stale"`` (the paper's):
+        ∇̂_m(θ̂_m), the gradient learner m last uploaded, computed on an older batch. ``"same_sample"`` (default,
+        chosen by the sweep of ``docs/benchmarks.md``; the policy-gradient analogue of LASG's same-sample rule, not
+        in the paper): ∇̂_m^IS(θ̂_m), the gradient at θ̂_m (the parameters at m's last upload, which m knows)
+        estimated from the current batch with importance weights ρ_{0:t} = Π_{τ≤t} π(a_τ|s_τ; θ̂_m)/π(a_τ|s_τ; θ^k)
+        (G(PO)MDP: per decision; REINFORCE: the whole episode's), so the two gradients share the batch's sampling
+        noise, which largely cancels in ‖∇̂_m(θ^k) − ∇̂_m^IS(θ̂_m)‖². Only the test changes, not what is uploaded
+        (``upload``), so the messages and their sizes are those of ``"stale"``. It costs one batched vjp (and two
+        forward passes) per iteration over the learners' parameter sets; no extra samples. A baseline enters as
+        −ρ_{0:τ} b_τ (G(PO)MDP) or inside the whole-episode weight (REINFORCE), and keeps the estimate unbiased; in
+        the multi-agent setting learner m's ratios are those of the joint policy. The logged
         ``train/innovation_sq`` is then the same-sample quantity
     :param is_clip: with ``innovation="same_sample"``: c ≥ 1, the truncation min(ρ_{0:t}, c) of the importance
         ratios (as truncated SVRPG-style estimators do), which bounds the variance at the price of a bias (measured
         against enumeration in ``tests/test_same_sample.py``). ``None`` (default) or ``inf``: no truncation,
         unbiased
     :param upload: what learner m uploads, as the innovation relative to the controller's copy ∇̂_m(θ̂_m):
-        ``"fresh"`` (default, the paper's): its mini-batch gradient of this iteration, δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m).
-        ``"window_mean"`` (not in the paper): the mean ḡ_m = (1/s) Σ_{j=k−s+1..k} ∇̂_m(θ^j) of its gradients over the s
-        iterations since its last upload, δ∇_m^k = ḡ_m − ∇̂_m(θ̂_m). A silent learner's batches then still count,
-        and the stale gradient the controller keeps for it averages s batches' noise instead of freezing one
-        batch's. Each ∇̂_m(θ^j) is unbiased for ∇L_m(θ^j), so ḡ_m is unbiased for the window's mean gradient (a
-        delayed gradient, as a stale one is). The learner keeps the running sum and s locally (saved with the
-        model; in :mod:`sb3_lapg.torchrun` sent with its checkpoint state). With ``innovation="stale"`` the test
-        is on the upload itself, ‖ḡ_m − ∇̂_m(θ̂_m)‖²; with ``"same_sample"`` the test is unchanged (it measures how
-        far the gradient moved since θ̂_m, on the current batch). Messages and their sizes are those of
+        ``"fresh"`` (the paper's): its mini-batch gradient of this iteration, δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m).
+        ``"window_mean"`` (default, chosen by the sweep of ``docs/benchmarks.md``; not in the paper): the mean
+        ḡ_m = (1/s) Σ_{j=k−s+1..k} ∇̂_m(θ^j) of its gradients over the s iterations since its last upload,
+        δ∇_m^k = ḡ_m − ∇̂_m(θ̂_m). A silent learner's batches then still count, and the stale gradient the
+        controller keeps for it averages s batches' noise instead of freezing one batch's. Each ∇̂_m(θ^j) is
+        unbiased for ∇L_m(θ^j), so ḡ_m is unbiased for the window's mean gradient (a delayed gradient, as a stale
+        one is). The learner keeps the running sum and s locally (saved with the model; in
+        :mod:`sb3_lapg.torchrun` sent with its checkpoint state). With ``innovation="stale"`` the test is on the
+        upload itself, ‖ḡ_m − ∇̂_m(θ̂_m)‖² (whose noise shrinks as the window grows: combine it with
+        ``max_staleness``); with ``"same_sample"`` the test is unchanged. Messages and their sizes are those of
         ``"fresh"``
     :param setting: ``"auto"`` (multi-agent for an agent-grouped VecEnv, else parallel), ``"parallel"`` or
         ``"multi_agent"``
@@ -138,9 +143,9 @@ class LAPG(AggregatedPolicyGradient):
         sigma2_coef: float = 6.0,
         movement: str = "gradient",
         max_staleness: int | None = None,
-        innovation: str = "stale",
+        innovation: str = "same_sample",
         is_clip: float | None = None,
-        upload: str = "fresh",
+        upload: str = "window_mean",
         setting: str = "auto",
         n_envs: int | None = None,
         n_episodes: int | None = None,
