@@ -44,9 +44,15 @@ RULES: dict[str, dict] = {
     "window same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=3/D": dict(xi=3 / D, innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=5/D": dict(xi=5 / D, innovation="same_sample", upload="window_mean"),
+    "window same-sample ξ=7/D": dict(xi=7 / D, innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=10/D": dict(xi=10 / D, innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=1/(10D)": dict(xi=1 / (10 * D), innovation="same_sample", upload="window_mean"),
     "window same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean", max_staleness=D),
+    # a clock of D̄ = 1: every learner uploads at least every other iteration (at most half the uploads are saved)
+    "window same-sample+D̄=1 ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean", max_staleness=1),
+    "window same-sample+D̄=1 ξ=10/D": dict(xi=10 / D, innovation="same_sample", upload="window_mean",
+                                          max_staleness=1),
+    "stale+D̄=1 ξ=10/D": dict(xi=10 / D, innovation="stale", upload="fresh", max_staleness=1),
 }
 SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)",
           "CartPole-v1-c": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)",

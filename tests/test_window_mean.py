@@ -172,22 +172,41 @@ def test_save_load_mid_window_resumes_exactly(tmp_path) -> None:
     np.testing.assert_array_equal(loaded.communication.uploads, model.communication.uploads)
 
 
-def test_a_file_without_windows_cannot_resume(tmp_path) -> None:
-    model = _cartpole()
-    model.learn(2 * 2 * 64)
-    model.save(tmp_path / "model.zip")
-    with zipfile.ZipFile(tmp_path / "model.zip") as zin, zipfile.ZipFile(tmp_path / "old.zip", "w") as zout:
+def _rewrite_variables(source, target, change) -> None:
+    with zipfile.ZipFile(source) as zin, zipfile.ZipFile(target, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item)
             if item.filename == "pytorch_variables.pth":
                 variables = th.load(io.BytesIO(data), weights_only=False)
-                del variables["_window_sum"], variables["_window_count"]
+                change(variables)
                 buffer = io.BytesIO()
                 th.save(variables, buffer)
                 data = buffer.getvalue()
             zout.writestr(item, data)
+
+
+def test_a_file_without_or_with_invalid_windows_is_refused(tmp_path) -> None:
+    """A trained file must carry its windows, and they must be finite with integer counts ≥ 0: a NaN from a file
+    never reaches θ or the next checkpoint."""
+    model = _cartpole()
+    model.learn(2 * 2 * 64)
+    model.save(tmp_path / "model.zip")
+
+    def drop(variables):
+        del variables["_window_sum"], variables["_window_count"]
+
+    _rewrite_variables(tmp_path / "model.zip", tmp_path / "old.zip", drop)
     with pytest.raises(ValueError, match="lacks the learners' gradient windows"):
         LAPG.load(tmp_path / "old.zip")
+    for key, index, value in [("_window_sum", (0, 3), float("nan")), ("_window_sum", (1, 0), float("inf")),
+                              ("_window_count", (0,), 1.5), ("_window_count", (1,), -2.0)]:
+        def tamper(variables, key=key, index=index, value=value):
+            variables[key][index] = value
+
+        _rewrite_variables(tmp_path / "model.zip", tmp_path / "bad.zip", tamper)
+        with pytest.raises(ValueError, match="holds invalid gradient windows"):
+            LAPG.load(tmp_path / "bad.zip")
+    assert th.equal(LAPG.load(tmp_path / "model.zip")._window_sum, model._window_sum)
 
 
 def test_a_failed_step_leaves_the_windows_unchanged() -> None:

@@ -329,6 +329,11 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         if model.upload == "window_mean" and th.isnan(model._window_count).any():
             raise ValueError(f"{short(path)} has trained with upload='window_mean' but lacks the learners' gradient "
                              "windows (pytorch_variables.pth); it cannot be resumed")
+        counts = model._window_count
+        if not (bool(th.isfinite(model._window_sum).all()) and bool(th.isfinite(counts).all())
+                and bool(((counts >= 0) & (counts == counts.round())).all())):
+            raise ValueError(f"{short(path)} holds invalid gradient windows (a non-finite sum, or a count that is not "
+                             "an integer >= 0); it cannot be loaded")
         return model
 
     @property
