@@ -27,9 +27,11 @@ RULES: dict[str, dict] = {
     "PG": {},
     "stale ξ=1/D": dict(xi=1 / D, innovation="stale", upload="fresh"),
     "stale ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="stale", upload="fresh"),
+    "stale ξ=1/(6D)": dict(xi=1 / (6 * D), innovation="stale", upload="fresh"),
     "stale+D̄ ξ=1/D": dict(xi=1 / D, max_staleness=D, innovation="stale", upload="fresh"),
     "same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="fresh"),
     "same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample", upload="fresh"),
+    "same-sample ξ=1/(6D)": dict(xi=1 / (6 * D), innovation="same_sample", upload="fresh"),
     "same-sample ξ=1/(10D)": dict(xi=1 / (10 * D), innovation="same_sample", upload="fresh"),
     "same-sample ξ=1/(30D)": dict(xi=1 / (30 * D), innovation="same_sample", upload="fresh"),
     "same-sample+D̄ ξ=1/D": dict(xi=1 / D, innovation="same_sample", max_staleness=D, upload="fresh"),
@@ -41,6 +43,8 @@ RULES: dict[str, dict] = {
     # upload="window_mean": a learner uploads the mean of its gradients since its last upload
     "window stale ξ=1/D": dict(xi=1 / D, upload="window_mean", innovation="stale"),
     "window same-sample ξ=1/D": dict(xi=1 / D, innovation="same_sample", upload="window_mean"),
+    "window same-sample ξ=1/D step": dict(xi=1 / D, innovation="same_sample", upload="window_mean", movement="step"),
+    "window same-sample ξ=1/(6D)": dict(xi=1 / (6 * D), innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=1/(3D)": dict(xi=1 / (3 * D), innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=3/D": dict(xi=3 / D, innovation="same_sample", upload="window_mean"),
     "window same-sample ξ=5/D": dict(xi=5 / D, innovation="same_sample", upload="window_mean"),
@@ -107,6 +111,20 @@ def one_run(args: tuple[str, str, int]) -> dict:
             "total_uploads": int(ledger.total_uploads), "iterations": int(ledger.n_iterations)}
 
 
+def _rule_styles(plt) -> dict[str, tuple]:
+    """(color, marker, size) per rule: one colormap per family, PG black, LAPG's defaults a large star."""
+    families = {"stale": "Blues", "same-sample": "Oranges", "window same-sample": "Greens", "window stale": "Purples"}
+    markers = "ovD^<>phX*P"
+    styles: dict[str, tuple] = {"PG": ("black", "s", 7)}
+    for family, cmap in families.items():
+        members = [r for r in RULES if r != "PG" and r.rsplit(" ξ", 1)[0].split("+")[0] == family]
+        for i, rule in enumerate(members):
+            color = plt.get_cmap(cmap)(0.4 + 0.55 * i / max(1, len(members) - 1))
+            styles[rule] = (color, markers[i % len(markers)], 5)
+    styles["window same-sample ξ=1/D"] = ("crimson", "*", 11)
+    return styles
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -152,14 +170,16 @@ def main() -> None:
     shown = [s for s in SETUPS if any(r["setup"] == s for r in rows)]
     ncols = min(3, len(shown))
     nrows = -(-len(shown) // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(5.5 * ncols, 4.5 * nrows), squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.5 * ncols, 4.2 * nrows + 1.8), squeeze=False)
     for ax in axes.flat[len(shown):]:
         ax.set_visible(False)
+    styles = _rule_styles(plt)
     for ax, setup in zip(axes.flat, shown, strict=False):
         label = SETUPS[setup]
         pg = [r for r in rows if r["setup"] == setup and r["rule"] == "PG"]
         pg_mean, pg_std = np.mean([r["final_return"] for r in pg]), np.std([r["final_return"] for r in pg])
         pg_uploads = np.mean([r["total_uploads"] for r in pg])
+        points = []
         for rule in RULES:
             runs = [r for r in rows if r["setup"] == setup and r["rule"] == rule]
             if not runs:
@@ -169,14 +189,26 @@ def main() -> None:
             close = ret.mean() >= pg_mean - pg_std  # the issue's goal: not worse than PG by more than its seed std
             print(f"| {setup} | {rule} | {len(runs)} | {ret.mean():.2f} ± {ret.std():.2f} | {up.mean():.0f} | "
                   f"{up.mean() / pg_uploads:.2f} | {'yes' if close else 'no'} |", flush=True)
-            ax.errorbar(up.mean(), ret.mean(), xerr=up.std(), yerr=ret.std(), fmt="s" if rule == "PG" else "o",
-                        capsize=3, label=rule, color="black" if rule == "PG" else None)
+            color, marker, size = styles[rule]
+            ax.errorbar(up.mean(), ret.mean(), xerr=up.std(), yerr=ret.std(), fmt=marker, markersize=size,
+                        capsize=2, elinewidth=0.8, label=rule, color=color)
+            points.append((up.mean(), ret.mean()))
+        # the Pareto front: the runs no other rule beats on both fewer uploads and a higher return
+        front = sorted(p for p in points if not any(q[0] <= p[0] and q[1] > p[1] for q in points if q != p))
+        ax.plot(*zip(*front, strict=True), color="black", linewidth=0.6, linestyle=":", zorder=0)
         ax.axhspan(pg_mean - pg_std, pg_mean + pg_std, color="grey", alpha=0.15)
-        ax.set_title(f"{setup}: {label}")
+        ax.set_title(f"{setup}\n{label}", fontsize=9)
         ax.set_xlabel("total uploads")
         ax.set_ylabel("final return (last 10 iterations)")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    handles = {}
+    for ax in axes.flat:
+        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(name, handle)
+    order = [rule for rule in RULES if rule in handles]
+    fig.legend([handles[r] for r in order], order, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.suptitle("Return vs uploads; grey: PG ± one seed std; dotted: the Pareto front; star: LAPG's defaults",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 1.5 / (4.2 * nrows + 1.8), 1, 0.98))
     for fmt in ("png", "svg"):
         fig.savefig(os.path.join(args.out, f"pareto.{fmt}"), dpi=110)
     print(f"figure: {os.path.join(args.out, 'pareto.png')}")
