@@ -54,6 +54,8 @@ def main() -> None:
         "DistPG": lambda: DistPG("MlpPolicy", env(), learning_rate=1e-3, **ours),
         "LAPG": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, **ours, **rule),
         "LAPG sigma2=batch": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, sigma2="batch", **ours, **rule),
+        # today's rule defaults: the same-sample test (one more batched vjp) and the window-mean upload
+        "LAPG default rule": lambda: LAPG("MlpPolicy", env(), learning_rate=1e-3, **ours),
     }
     best = {name: 0.0 for name in makers}
     for _ in range(1 if args.quick else args.repeats):
