@@ -40,7 +40,8 @@ class LAPG(AggregatedPolicyGradient):
     ``*-paper`` config entries). The defaults, chosen by the Pareto sweep of ``docs/benchmarks.md``, test the
     innovation on the current batch (``innovation="same_sample"``) and upload the mean of a learner's gradients since
     its last upload (``upload="window_mean"``): at the paper's N = 10 the gradients are mostly noise, and these two
-    keep PG's return with 19–34 % of its uploads where the paper's rule needs about 55 %.
+    keep PG's return with 19–34 % of its uploads on the Cooperative Navigation set-ups, where the paper's rule needs
+    about half of them (all of them with equal learners).
     Learners are the sub-envs of the VecEnv (parallel RL) or, with an agent-grouped VecEnv and
     ``"MultiAgentPolicy"``, the agents (multi-agent RL, eq. (3)). Uploads are recorded in ``model.communication``.
 
