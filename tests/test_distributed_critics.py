@@ -294,27 +294,39 @@ def test_loops_with_critics_resume_exactly(tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------ multi-process run
-def test_torchrun_with_critics_equals_simulation(tmp_path: Path) -> None:
-    """3 processes over gloo with baseline=critic: the same uploads, bit-identical θ and lagged gradients, the same
-    critic states in the checkpoint, and the same traffic columns, checkpoint traffic included."""
-    hp = [item.replace("=", ":", 1) for item in CRITIC_HP]
+# the package's default rule on top of the critics: each learner's local state is its critic, then its window
+WINDOW_CRITIC_HP = [*(h for h in CRITIC_HP if h not in PAPER_RULE and h != "xi=1"), "xi=0.1",
+                    "innovation=same_sample", "upload=window_mean"]
+
+
+@pytest.mark.parametrize("rule_hp", [CRITIC_HP, WINDOW_CRITIC_HP], ids=["paper_rule", "window_mean"])
+def test_torchrun_with_critics_equals_simulation(tmp_path: Path, rule_hp: list[str]) -> None:
+    """3 processes over gloo with baseline=critic (and with the default rule, the window too): the same uploads,
+    bit-identical θ and lagged gradients, the same local states in the checkpoint, and the same traffic columns,
+    checkpoint traffic included."""
+    hp = [item.replace("=", ":", 1) for item in rule_hp]
     args = ["--algo", "lapg", "--env", "CartPole-v1", "--n-timesteps", str(M * N_STEPS * ITERATIONS), "--seed", "3",
             "-f", str(tmp_path / "dist"), "--checkpoint-freq", str(EVERY), "-params", *hp]
     done = torchrun(args, tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
-    sim = simulate(config_for(tmp_path / "sim"))
+    sim = simulate(config_for(tmp_path / "sim", hp=rule_hp))
     dist_rows, sim_rows = read_rows(tmp_path / "dist" / "traffic.csv"), read_rows(tmp_path / "sim" / "traffic.csv")
     assert masks(dist_rows) == masks(sim_rows) and masks(dist_rows, "missed_mask") == ["0" * M] * ITERATIONS
     for column in ("bytes_down", "bytes_up", "messages_down", "messages_up", "checkpoint_bytes_down",
                    "checkpoint_bytes_up"):
         assert [r[column] for r in dist_rows] == [r[column] for r in sim_rows], column
-    dist = checkpoint_of(tmp_path / "dist")
+    dist = checkpoint_of(tmp_path / "dist", rule_hp)
     ours = sim.controller.model
     assert th.equal(dist.parameter_vector(), ours.parameter_vector())
     assert th.equal(dist.lagged_gradients, ours.lagged_gradients)
     assert th.equal(dist.learner_local_states, ours.learner_local_states)
     assert bool(th.isfinite(dist.learner_local_states).all())
-    assert int(dist_rows[-1]["checkpoint_bytes_up"]) == M * critic_nbytes(CRITIC_SIZE)
+    size = CRITIC_SIZE + (dist.n_params + 1 if rule_hp is WINDOW_CRITIC_HP else 0)
+    assert dist.local_state_size == size and dist.learner_local_states.shape == (M, size)
+    assert int(dist_rows[-1]["checkpoint_bytes_up"]) == M * critic_nbytes(size)
+    if rule_hp is WINDOW_CRITIC_HP:  # the checkpoint's windows are the learners' own: a count ≥ 0, finite sums
+        assert dist.upload == "window_mean" and bool((dist.learner_local_states[:, -1] >= 0).all())
+        assert any(p != "1" * M for p in masks(dist_rows)[1:]), masks(dist_rows)  # some learner stayed silent
 
 
 
