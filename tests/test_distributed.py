@@ -83,24 +83,26 @@ def masks(rows: list[dict[str, str]], column: str = "upload_mask") -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------ fixtures: runs
-@pytest.fixture(scope="module")
-def lapg_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The same LAPG config, distributed (torchrun, 3 processes) and simulated (one process)."""
-    root = tmp_path_factory.mktemp("lapg")
-    done = torchrun(run_args("lapg", root / "dist"), root)
+def _distributed_and_simulated(tmp_path_factory: pytest.TempPathFactory, name: str,
+                               hp: list[str] | None = None) -> dict:
+    """One LAPG config, distributed (torchrun, 3 processes) and simulated (one process)."""
+    root = tmp_path_factory.mktemp(name)
+    done = torchrun(run_args("lapg", root / "dist", hp=hp), root)
     assert done.returncode == 0, done.stderr[-3000:]
-    simulate(config_for("lapg", root / "sim"))
+    simulate(config_for("lapg", root / "sim", hp=hp))
     return {"dist": root / "dist", "sim": root / "sim", "stdout": done.stdout}
 
 
 @pytest.fixture(scope="module")
+def lapg_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The paper's rule."""
+    return _distributed_and_simulated(tmp_path_factory, "lapg")
+
+
+@pytest.fixture(scope="module")
 def same_sample_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """LAPG with innovation=same_sample, distributed and simulated."""
-    root = tmp_path_factory.mktemp("same_sample")
-    done = torchrun(run_args("lapg", root / "dist", hp=SAME_SAMPLE_HP), root)
-    assert done.returncode == 0, done.stderr[-3000:]
-    simulate(config_for("lapg", root / "sim", hp=SAME_SAMPLE_HP))
-    return {"dist": root / "dist", "sim": root / "sim"}
+    """LAPG with innovation=same_sample."""
+    return _distributed_and_simulated(tmp_path_factory, "same_sample", SAME_SAMPLE_HP)
 
 
 WINDOW_HP = [*SAME_SAMPLE_BASE, "upload=window_mean"]
@@ -108,12 +110,8 @@ WINDOW_HP = [*SAME_SAMPLE_BASE, "upload=window_mean"]
 
 @pytest.fixture(scope="module")
 def window_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """LAPG with upload=window_mean (and the same-sample test), distributed and simulated."""
-    root = tmp_path_factory.mktemp("window")
-    done = torchrun(run_args("lapg", root / "dist", hp=WINDOW_HP), root)
-    assert done.returncode == 0, done.stderr[-3000:]
-    simulate(config_for("lapg", root / "sim", hp=WINDOW_HP))
-    return {"dist": root / "dist", "sim": root / "sim"}
+    """LAPG with upload=window_mean (and the same-sample test)."""
+    return _distributed_and_simulated(tmp_path_factory, "window", WINDOW_HP)
 
 
 @pytest.fixture(scope="module")

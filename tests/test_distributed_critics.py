@@ -37,6 +37,7 @@ from sb3_lapg.torchrun.protocol import (
 from sb3_lapg.torchrun.runlog import RunLog, read_rows
 from sb3_lapg.torchrun.runner import ControllerLoop, LearnerExit, LearnerLoop, open_controller
 from sb3_lapg.torchrun.transport import Pending
+from tests.model_files import rewrite_torch_variables
 from tests.test_distributed import PAPER, PAPER_RULE, masks, torchrun
 from tests.test_distributed_security import MemoryNetwork, SerialStep
 
@@ -329,26 +330,17 @@ def test_torchrun_with_critics_equals_simulation(tmp_path: Path, rule_hp: list[s
         assert any(p != "1" * M for p in masks(dist_rows)[1:]), masks(dist_rows)  # some learner stayed silent
 
 
-
 def test_checkpoints_with_the_old_critic_states_name_still_load(tmp_path: Path) -> None:
     """Checkpoints written before the windows kept the learners' states as ``learner_critic_states``: they load
     into ``learner_local_states``."""
-    import io
-    import zipfile
-
     model = LAPG("MlpPolicy", "CartPole-v1", n_envs=M, n_steps=N_STEPS, seed=0)
     model.learner_local_states = th.arange(2.0 * model.local_state_size, dtype=th.float64).reshape(M, -1)
     model.save(tmp_path / "new.zip")
-    with zipfile.ZipFile(tmp_path / "new.zip") as zin, zipfile.ZipFile(tmp_path / "old.zip", "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item)
-            if item.filename == "pytorch_variables.pth":
-                variables = th.load(io.BytesIO(data), weights_only=False)
-                variables["learner_critic_states"] = variables.pop("learner_local_states")
-                buffer = io.BytesIO()
-                th.save(variables, buffer)
-                data = buffer.getvalue()
-            zout.writestr(item, data)
+
+    def rename(variables: dict) -> None:
+        variables["learner_critic_states"] = variables.pop("learner_local_states")
+
+    rewrite_torch_variables(tmp_path / "new.zip", tmp_path / "old.zip", rename)
     loaded = LAPG.load(tmp_path / "old.zip")
     assert th.equal(loaded.learner_local_states, model.learner_local_states)
     assert "learner_critic_states" not in loaded.__dict__

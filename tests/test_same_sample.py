@@ -18,6 +18,7 @@ from sb3_lapg import LAPG
 from sb3_lapg.common.estimators import episode_ids
 from sb3_lapg.envs import cooperative_navigation_v0
 from sb3_lapg.wrappers import AgentVecEnv, LearnerRewardScale
+from tests.model_files import rewrite_torch_variables
 from tests.tabular import (
     HORIZON,
     TabularMDP,
@@ -297,23 +298,11 @@ def test_anchors_follow_the_uploads_and_save_load_resumes_exactly(tmp_path) -> N
 
 
 def test_a_file_without_anchors_cannot_resume(tmp_path) -> None:
-    import zipfile
-
     model = _cartpole()
     model.learn(2 * 2 * 64)
     model.save(tmp_path / "model.zip")
-    with zipfile.ZipFile(tmp_path / "model.zip") as zin, zipfile.ZipFile(tmp_path / "old.zip", "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item)
-            if item.filename == "pytorch_variables.pth":
-                import io
-
-                variables = th.load(io.BytesIO(data), weights_only=False)
-                del variables["_anchor_parameters"]
-                buffer = io.BytesIO()
-                th.save(variables, buffer)
-                data = buffer.getvalue()
-            zout.writestr(item, data)
+    rewrite_torch_variables(tmp_path / "model.zip", tmp_path / "old.zip",
+                            lambda variables: variables.pop("_anchor_parameters"))
     with pytest.raises(ValueError, match="lacks the learners' upload points"):
         LAPG.load(tmp_path / "old.zip")
 

@@ -9,9 +9,6 @@ windows unchanged; the option's errors and the checks of a learner's local state
 
 from __future__ import annotations
 
-import io
-import zipfile
-
 import numpy as np
 import pytest
 import torch as th
@@ -22,6 +19,7 @@ from sb3_lapg import LAPG
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.envs import cooperative_navigation_v0
 from sb3_lapg.wrappers import LearnerRewardScale
+from tests.model_files import rewrite_torch_variables
 from tests.tabular import HORIZON, TabularMDP, exact_return_and_estimator_moments
 
 SCALES = [1.0, 0.5]
@@ -172,19 +170,6 @@ def test_save_load_mid_window_resumes_exactly(tmp_path) -> None:
     np.testing.assert_array_equal(loaded.communication.uploads, model.communication.uploads)
 
 
-def _rewrite_variables(source, target, change) -> None:
-    with zipfile.ZipFile(source) as zin, zipfile.ZipFile(target, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item)
-            if item.filename == "pytorch_variables.pth":
-                variables = th.load(io.BytesIO(data), weights_only=False)
-                change(variables)
-                buffer = io.BytesIO()
-                th.save(variables, buffer)
-                data = buffer.getvalue()
-            zout.writestr(item, data)
-
-
 def test_a_file_without_or_with_invalid_windows_is_refused(tmp_path) -> None:
     """A trained file must carry its windows, and they must be finite with integer counts ≥ 0: a NaN from a file
     never reaches θ or the next checkpoint."""
@@ -195,7 +180,7 @@ def test_a_file_without_or_with_invalid_windows_is_refused(tmp_path) -> None:
     def drop(variables):
         del variables["_window_sum"], variables["_window_count"]
 
-    _rewrite_variables(tmp_path / "model.zip", tmp_path / "old.zip", drop)
+    rewrite_torch_variables(tmp_path / "model.zip", tmp_path / "old.zip", drop)
     with pytest.raises(ValueError, match="lacks the learners' gradient windows"):
         LAPG.load(tmp_path / "old.zip")
     for key, index, value in [("_window_sum", (0, 3), float("nan")), ("_window_sum", (1, 0), float("inf")),
@@ -203,7 +188,7 @@ def test_a_file_without_or_with_invalid_windows_is_refused(tmp_path) -> None:
         def tamper(variables, key=key, index=index, value=value):
             variables[key][index] = value
 
-        _rewrite_variables(tmp_path / "model.zip", tmp_path / "bad.zip", tamper)
+        rewrite_torch_variables(tmp_path / "model.zip", tmp_path / "bad.zip", tamper)
         with pytest.raises(ValueError, match="holds invalid gradient windows"):
             LAPG.load(tmp_path / "bad.zip")
     assert th.equal(LAPG.load(tmp_path / "model.zip")._window_sum, model._window_sum)

@@ -74,7 +74,7 @@ class RunLog:
             "messages_up": traffic.messages_up, "link_delay_s": f"{traffic.link_delay_s:.6f}",
             "wall_s": f"{wall_s:.6f}", "cumulative_uploads": self.cumulative_uploads,
             "cumulative_bytes_down": self.cumulative_down, "cumulative_bytes_up": self.cumulative_up,
-            # critic states for a checkpoint or a resume: not gradient traffic, so not in bytes_* (see Traffic)
+            # learners' local states for a checkpoint or a resume: not gradient traffic, so not in bytes_*
             "checkpoint_bytes_down": traffic.checkpoint_bytes_down, "checkpoint_bytes_up": traffic.checkpoint_bytes_up,
         })
         self._file.flush()
