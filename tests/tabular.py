@@ -57,7 +57,9 @@ def exact_return_and_estimator_moments(weight: th.Tensor, bias: th.Tensor, gamma
     episode's estimate of ∇L = −∇J (per coordinate) under the same enumeration.
 
     :param values: a state baseline V(s) of the loss, ``(N_STATES,)``, or a time-and-state one V(τ, s),
-        ``(HORIZON, N_STATES)``; the estimate's weight at step τ is then w_τ − γ^τ V(s_τ) (resp. V(τ, s_τ)).
+        ``(HORIZON, N_STATES)``; the estimate's weight at step τ is then w_τ − γ^τ V(s_τ) (resp. V(τ, s_τ)). Or a
+        callable ``values(states, actions, rewards) -> (HORIZON,)``, a baseline of the history: its entry τ may use
+        s_0..s_τ, a_0..a_{τ−1} and r_0..r_{τ−1} only (the caller's promise).
     """
     weight = weight.detach().double().requires_grad_(True)
     bias = bias.detach().double().requires_grad_(True)
@@ -80,7 +82,9 @@ def exact_return_and_estimator_moments(weight: th.Tensor, bias: th.Tensor, gamma
             coef = np.cumsum(losses[::-1])[::-1].copy()
         else:
             coef = np.full(HORIZON, losses.sum())
-        if values is not None:
+        if callable(values):
+            coef = coef - gamma ** np.arange(HORIZON) * np.asarray(values(states, actions, rewards))
+        elif values is not None:
             table = np.asarray(values)
             baseline = table[list(states)] if table.ndim == 1 else table[np.arange(HORIZON), list(states)]
             coef = coef - gamma ** np.arange(HORIZON) * baseline

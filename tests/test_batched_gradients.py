@@ -60,7 +60,7 @@ def test_episode_layout_gives_the_same_learner_gradients(setting: str) -> None:
             env, policy = make_vec_env("CartPole-v1", n_envs=3, seed=2), "MlpPolicy"
         else:
             env, policy = cooperative_navigation_v0.agent_vec_env(n_copies=3, N=2, max_cycles=7), "MultiAgentPolicy"
-        model = LAPG(policy, env, n_steps=70, sigma2=sigma2, seed=2)
+        model = LAPG(policy, env, n_steps=120, sigma2=sigma2, seed=2)
         return one_round(model)[1]  # same seed, same global RNG sequence: the same rollout
 
     plain, episodic = make(0.0), make("batch")

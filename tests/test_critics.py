@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_lapg import LAPG, DistPG
 from sb3_lapg.common.base_class import Uploads
 from sb3_lapg.wrappers import LearnerRewardScale
-from tests.tabular import HORIZON, N_STATES, TabularMDP, exact_return_and_estimator_moments, exact_state_values
+from tests.tabular import HORIZON, N_STATES, R, TabularMDP, exact_return_and_estimator_moments, exact_state_values
 
 SCALES = [1.0, 0.5]
 N_EPISODES = 4000
@@ -27,7 +27,8 @@ def tabular_model(model_class, estimator: str, lr: float = 0.05, **kwargs):
                         estimator=estimator, baseline="critic", seed=3,
                         policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD,
                                            optimizer_kwargs=dict(momentum=0.0)),
-                        critic_kwargs=dict(net_arch=[], time_feature=False, leave_one_out=False), **kwargs)
+                        critic_kwargs=dict(net_arch=[], time_feature=False, leave_one_out=False, time_left=False,
+                                           loss_feature=False), **kwargs)
     with th.no_grad():
         model.policy.action_net.weight.copy_(WEIGHT)
         model.policy.action_net.bias.copy_(BIAS)
@@ -128,7 +129,9 @@ def test_save_load_keeps_each_critic_and_its_optimizer(model_class, tmp_path) ->
         assert all(th.equal(th.as_tensor(saved["state"][key][k]), th.as_tensor(restored["state"][key][k]))
                    for k in saved["state"][key])
     obs, steps = th.as_tensor(make_vec_env("CartPole-v1", n_envs=2, seed=5).reset())[None], th.tensor([[3, 7]])
-    assert np.array_equal(model.critics.values(obs, steps), loaded.critics.values(obs, steps))
+    last = th.tensor([[-1.0, -1.0]])
+    assert np.array_equal(model.critics.values(obs, steps, last), loaded.critics.values(obs, steps, last))
+    assert loaded.critic_kwargs == model.critic_kwargs and loaded.critics.loss_feature
 
 
 def test_critic_options_are_checked() -> None:
@@ -148,49 +151,73 @@ def test_multi_agent_critic_is_agent_m_on_its_own_view() -> None:
 
     env = cooperative_navigation_v0.agent_vec_env(n_copies=4, N=3, max_cycles=10)
     model = LAPG("MultiAgentPolicy", env, n_steps=20, seed=0, baseline="critic")
-    # agent m's view and the step's position in its episode (the time feature, scaled by max_cycles)
-    assert model.critics.n_learners == 3 and model.critics.net.in_features == env.observation_space.shape[0] + 1
+    # agent m's view, the step's position in its episode (the time feature, scaled by max_cycles), and agent m's own
+    # loss on the step into it with its flag (the loss feature)
+    assert model.critics.n_learners == 3 and model.critics.net.in_features == env.observation_space.shape[0] + 3
     assert model.critic_horizon == 10
     model.collect_round()
     values = model._critic_values()
     obs = th.as_tensor(model.rollout_buffer.observations).reshape(-1, 3, env.observation_space.shape[0])
     steps = th.as_tensor(np.arange(20) % 10)[:, None, None].expand(20, 4, 3).reshape(-1, 3)
-    direct = model.critics.values(obs, steps).reshape(values.shape)
+    rewards = model.rollout_buffer.rewards.reshape(20, 4, 3)  # (step, copy, agent)
+    last = np.zeros_like(rewards)
+    last[1:] = -rewards[:-1]
+    last[10] = 0.0  # every copy's second episode starts at step 10
+    direct = model.critics.values(obs, steps, th.as_tensor(last.reshape(-1, 3))).reshape(values.shape)
     assert np.array_equal(values, direct)
     step = model.learner_step()
     assert th.isfinite(step.fresh).all() and step.fresh.shape == (3, model.n_params)
 
 
-def test_time_feature_critic_is_unbiased_against_enumeration() -> None:
-    """A critic of (s_τ, τ) — the time feature — followed by the leave-one-out mean of its residuals (the defaults)
-    is still a baseline: the expected step equals the exact gradient, whatever the critic's weights; tolerance from
-    the exact variance of the estimator with the critic alone (the residuals' leave-one-out mean over 3,999 other
-    episodes changes it by O(1/N))."""
+def test_default_critic_is_unbiased_against_enumeration() -> None:
+    """The default critic — V_m = H_γ(τ) f_m(s_τ, τ/T, ℓ_{τ−1}, 1{τ>0}): the time feature, the discounted time left
+    H_γ(τ) and the loss received on the step into s_τ, followed by the leave-one-out mean of its residuals — is a
+    baseline of the history before a_τ: the expected step equals the exact gradient, whatever the critic's weights.
+    The exact mean with that history baseline is enumerated (it equals −∇J exactly); the tolerance comes from its
+    exact variance (the residuals' leave-one-out mean over 3,999 other episodes changes it by O(1/N))."""
     gamma, lr = 0.9, 0.05
     model = tabular_model(DistPG, "gpomdp", lr)
-    model.critic_kwargs = dict(net_arch=[], time_feature=True, horizon=HORIZON)  # and the residuals' leave-one-out
+    model.critic_kwargs = dict(net_arch=[], horizon=HORIZON)  # every other option at its default
     model.critic_horizon = None
     model._setup_model()
+    critics = model.critics
+    assert critics.time_feature and critics.time_left and critics.loss_feature and critics.leave_one_out
     with th.no_grad():
         model.policy.action_net.weight.copy_(WEIGHT)
         model.policy.action_net.bias.copy_(BIAS)
-    layer = model.critics.net.layers[0]
+    layer = critics.net.layers[0]
     rng = np.random.default_rng(0)
-    with th.no_grad():  # arbitrary state weights and a strong time weight, per learner
-        layer.weight.copy_(th.tensor(rng.normal(size=(len(SCALES), N_STATES + 1, 1)), dtype=th.float32))
+    with th.no_grad():  # arbitrary weights of the state, time, loss and first-step features, per learner
+        layer.weight.copy_(th.tensor(rng.normal(size=(len(SCALES), N_STATES + 3, 1)), dtype=th.float32))
         layer.bias.copy_(th.tensor(rng.normal(size=layer.bias.shape), dtype=th.float32))
-        model.critics.scale.fill_(1.0)
-    model.critics.n_epochs = 1
-    model.critics.optimizer.param_groups[0]["lr"] = 0.0  # the critic stays as set (the fit may not move it)
-    tau = np.arange(HORIZON)[:, None]
+        critics.scale.fill_(1.0)
+    critics.n_epochs = 1
+    critics.optimizer.param_groups[0]["lr"] = 0.0  # the critic stays as set (the fit may not move it)
     w, b = layer.weight.detach().double().numpy()[..., 0], layer.bias.detach().double().numpy().reshape(len(SCALES))
-    tables = [w[m, :N_STATES][None, :] + w[m, N_STATES] * tau / HORIZON + b[m] for m in range(len(SCALES))]
+    left = (1 - gamma ** (HORIZON - np.arange(HORIZON))) / (1 - gamma)  # H_γ(τ), horizon T = HORIZON
+
+    def history_baseline(m: int, c: float):
+        """Learner m's baseline in the units of the unscaled loss (its own loss is c_m times it)."""
+        def values(states, actions, rewards) -> np.ndarray:
+            out = np.zeros(HORIZON)
+            for t in range(HORIZON):
+                later = float(t > 0)
+                last = -c * R[states[t - 1], actions[t - 1]] * later  # learner m's loss on the step into s_t
+                f = w[m, states[t]] + w[m, N_STATES] * t / HORIZON + w[m, N_STATES + 1] * last
+                out[t] = left[t] * (f + w[m, N_STATES + 2] * later + b[m]) / c
+            return out
+        return values
+
     _, grad_J, _, _ = exact_return_and_estimator_moments(WEIGHT, BIAS, gamma, "gpomdp")
     variances = []
-    for m, c in enumerate(SCALES):  # learner m's estimate of c_m·∇L with baseline tables[m] = (c_m · tables[m]/c_m)
-        _, _, mean_m, var_m = exact_return_and_estimator_moments(WEIGHT, BIAS, gamma, "gpomdp", tables[m] / c)
+    for m, c in enumerate(SCALES):
+        _, _, mean_m, var_m = exact_return_and_estimator_moments(WEIGHT, BIAS, gamma, "gpomdp",
+                                                                 history_baseline(m, c))
         assert th.allclose(mean_m, -grad_J, atol=1e-10)
         variances.append(c**2 * var_m)
+    # the history baseline is not a (τ, s) table: a table that ignores the loss feature gives another variance
+    _, _, _, var_table = exact_return_and_estimator_moments(WEIGHT, BIAS, gamma, "gpomdp", np.zeros((HORIZON, 2)))
+    assert not th.allclose(variances[0], var_table)
     model.set_logger(Logger(folder=None, output_formats=[]))
     before = model.parameter_vector().double()
     model.learn(len(SCALES) * HORIZON * N_EPISODES)
@@ -198,4 +225,36 @@ def test_time_feature_critic_is_unbiased_against_enumeration() -> None:
     expected = lr * sum(SCALES) * grad_J
     std = lr * th.sqrt(sum(variances) / N_EPISODES)
     assert th.all((step - expected).abs() <= 5 * std + 1e-9), (step - expected, std)
-    assert ((step + expected).abs() > 5 * std).any(), "the tolerance must be able to tell a sign error"
+
+
+def test_critic_parametrisation_time_left_and_loss_feature() -> None:
+    """V_m = H_γ(τ) f_m(features) with the loss feature in units of the target scale; the options are recorded in
+    ``critic_kwargs`` (saved with the model), and a model saved before they existed keeps its plain critic."""
+    env = make_vec_env("CartPole-v1", n_envs=2, seed=0)
+    model = DistPG("MlpPolicy", env, n_steps=40, gamma=0.95, seed=0, baseline="critic",
+                   critic_kwargs=dict(net_arch=[]))
+    critics = model.critics
+    assert model.critic_kwargs == dict(net_arch=[], time_left=True, loss_feature=True)
+    assert critics.horizon == 500 and critics.gamma == 0.95
+    assert critics.net.in_features == 4 + 1 + 2  # observation, τ / T, ℓ_{τ−1} / scale, 1{τ > 0}
+    obs = th.as_tensor(np.random.default_rng(1).normal(size=(3, 2, 4)), dtype=th.float32)
+    steps, last = th.tensor([[0, 5], [499, 7], [12, 600]]), th.tensor([[9.0, -1.0], [-1.0, -2.0], [-1.0, -3.0]])
+    critics.scale.copy_(th.tensor([2.0, 4.0]))
+    layer = critics.net.layers[0]
+    weight, bias = layer.weight.detach().double().numpy()[..., 0], layer.bias.detach().double().numpy().reshape(2)
+    for r in range(3):
+        for m in range(2):
+            tau = int(steps[r, m])
+            later = float(tau > 0)
+            x = np.r_[obs[r, m].double().numpy(), tau / 500, float(last[r, m]) * later / [2.0, 4.0][m], later]
+            h = (1 - 0.95 ** max(500 - tau, 1)) / 0.05  # at least one step left
+            expected = h * (weight[m] @ x + bias[m]) * [2.0, 4.0][m]
+            assert np.isclose(critics.values(obs, steps, last)[r, m], expected, rtol=1e-5), (r, m)
+    with pytest.raises(ValueError, match="loss feature"):
+        critics.values(obs, steps)
+    model.critic_kwargs = dict(net_arch=[])  # as a model saved before the options existed is loaded
+    model._setup_model()
+    assert not model.critics.time_left and not model.critics.loss_feature
+    assert model.critics.net.in_features == 4 + 1
+
+

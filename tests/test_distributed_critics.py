@@ -47,9 +47,9 @@ ITERATIONS = 6
 EVERY = 2
 BASE_HP = [*PAPER, *PAPER_RULE, f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
 CRITIC_HP = [*BASE_HP, "baseline=critic", 'critic_kwargs={"net_arch": [16], "n_epochs": 3}']
-# a critic of [16] on CartPole's 4 inputs and the time feature: 5·16 + 16 + 16 + 1 = 113 parameters, 2 tensors per
-# layer, and the target scale: S = 3 · 113 + 4 + 1
-CRITIC_SIZE = 3 * 113 + 4 + 1
+# a critic of [16] on CartPole's 4 inputs, the time feature and the loss feature with its flag: 7·16 + 16 + 16 + 1 =
+# 145 parameters, 2 tensors per layer, and the target scale: S = 3 · 145 + 4 + 1
+CRITIC_SIZE = 3 * 145 + 4 + 1
 
 
 def config_for(logdir: Path, hp: list[str] | None = None, **options: Any):
@@ -186,7 +186,7 @@ def test_malformed_critic_messages_are_refused(tmp_path: Path) -> None:
     good = LearnerStep(config_for(tmp_path / "critic"), 0).local_state()
     ctrl.check_local_state(good)
     negative = good.clone()
-    negative[2 * 113] = -1.0  # a second moment
+    negative[2 * 145] = -1.0  # a second moment (the first of the 145 second moments)
     with pytest.raises(MessageError, match="invalid local state: .*negative second moments"):
         ctrl.check_local_state(negative)
     fractional = good.clone()

@@ -53,7 +53,8 @@ def sampled() -> LAPG:
     """One rollout of N episodes per learner under θ^k (learner m's loss scaled by c_m), reused by every test."""
     env = LearnerRewardScale(DummyVecEnv([TabularMDP for _ in SCALES]), SCALES)
     model = LAPG("MlpPolicy", env, n_steps=HORIZON * N_EPISODES, gamma=GAMMA, innovation="same_sample",
-                 baseline="critic", critic_kwargs=dict(net_arch=[], time_feature=False, leave_one_out=False), seed=3,
+                 baseline="critic", seed=3, critic_kwargs=dict(net_arch=[], time_feature=False, leave_one_out=False,
+                                                               time_left=False, loss_feature=False),
                  policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.0)))
     with th.no_grad():
         model.policy.action_net.weight.copy_(WEIGHT)

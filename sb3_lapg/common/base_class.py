@@ -286,8 +286,15 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
             settings = critic_settings(self.critic_kwargs)
             if getattr(self, "critic_horizon", None) is None:  # fixed at the first set-up, saved with the model
                 self.critic_horizon = settings.pop("horizon", None) or episode_horizon(self.env, self.n_steps)
+                # saved with the model, so that a later default cannot change a loaded critic's parametrisation
+                self.critic_kwargs = {**(self.critic_kwargs or {}),
+                                      **{k: settings[k] for k in ("time_left", "loss_feature")}}
+            else:  # a model saved before these options existed keeps its critics' parametrisation
+                old = {"time_left": False, "loss_feature": False}
+                settings.update({k: v for k, v in old.items() if k not in (self.critic_kwargs or {})})
             settings["horizon"] = self.critic_horizon
-            self.critics = LocalCritics(self.n_learners, self.observation_space, **settings).to(self.device)
+            self.critics = LocalCritics(self.n_learners, self.observation_space, gamma=self.gamma,
+                                        **settings).to(self.device)
         # On load, SB3 restores __dict__ before calling _setup_model: keep the restored lazy state.
         loading_trained = self.communication is not None and self.communication.n_iterations > 0
         if self.communication is None:
@@ -716,20 +723,29 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
 
         return {k: one(v) for k, v in array.items()} if isinstance(array, dict) else one(array)
 
+    def _critic_inputs(self) -> tuple[Any, th.Tensor, th.Tensor]:
+        """The critics' inputs from the rollout, by learner: observations, every step's position in its episode,
+        and the loss received on the step into it (0 at an episode's start)."""
+        buffer = self.rollout_buffer
+        starts = np.asarray(buffer.episode_starts, dtype=bool)
+        last_loss = np.zeros_like(buffer.rewards)
+        last_loss[1:] = np.where(starts[1:], 0.0, -buffer.rewards[:-1])
+        return (self._by_learner(buffer.observations), self._by_learner(steps_in_episode(buffer.episode_starts)),
+                self._by_learner(last_loss))
+
     def _critic_values(self) -> np.ndarray:
         """V_m(s_t) of the learner of every sub-env, ``(n_steps, n_envs)``."""
-        buffer = self.rollout_buffer
-        steps = self._by_learner(steps_in_episode(buffer.episode_starts))
-        return self.critics.values(self._by_learner(buffer.observations), steps).reshape(buffer.rewards.shape)
+        obs, steps, last_loss = self._critic_inputs()
+        return self.critics.values(obs, steps, last_loss).reshape(self.rollout_buffer.rewards.shape)
 
     def _fit_critics(self) -> None:
         """Each V_m regresses learner m's own discounted loss-to-go on its own kept steps."""
         buffer = self.rollout_buffer
         ids, _ = episode_ids(buffer.episode_starts, self.rollout_last_dones)
         targets = loss_to_go(-buffer.rewards, ids, self.gamma)
-        mse = self.critics.fit(self._by_learner(buffer.observations), self._by_learner(targets).cpu().numpy(),
-                               self._by_learner(ids >= 0).cpu().numpy(),
-                               self._by_learner(steps_in_episode(buffer.episode_starts)))
+        obs, steps, last_loss = self._critic_inputs()
+        mse = self.critics.fit(obs, self._by_learner(targets).cpu().numpy(), self._by_learner(ids >= 0).cpu().numpy(),
+                               steps, last_loss)
         self.logger.record("train/critic_loss", mse)
 
     def _check_observation_finite(self, obs: Any) -> None:

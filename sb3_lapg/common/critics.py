@@ -20,7 +20,7 @@ from sb3_lapg.common.stacked import StackedMLP
 from sb3_lapg.validation import check_int, check_real, short
 
 CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "n_epochs": 10, "time_feature": True,
-                                   "leave_one_out": True}
+                                   "time_left": True, "loss_feature": True, "leave_one_out": True}
 #: weight of the newest batch in the running scale of the targets
 SCALE_MOMENTUM = 0.1
 
@@ -42,7 +42,7 @@ def critic_settings(critic_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     settings["n_epochs"] = check_int("critic_kwargs['n_epochs']", settings["n_epochs"], 1, 10_000)
     if "horizon" in settings:
         settings["horizon"] = check_int("critic_kwargs['horizon']", settings["horizon"], 1, 10_000_000)
-    for key in ("time_feature", "leave_one_out"):
+    for key in ("time_feature", "time_left", "loss_feature", "leave_one_out"):
         if not isinstance(settings[key], (bool, np.bool_)):
             raise ValueError(f"critic_kwargs['{key}']={short(settings[key])} is invalid: True or False")
     return settings
@@ -60,6 +60,16 @@ class LocalCritics(nn.Module):
     :param time_feature: also feed the step's position τ in its episode, as τ / ``horizon``: with a finite horizon
         the loss-to-go depends on the time left, and a baseline b(s_τ, τ) keeps the estimator unbiased all the same.
     :param horizon: the scale of the time feature (the episode length cap, when known).
+    :param time_left: V_m(s, τ) = H_γ(τ) f_m(s, τ), H_γ(τ) = Σ_{j < horizon − τ} γ^j the discounted number of steps
+        left: the network learns the loss per step still to come, which under a finite horizon varies far less
+        than the loss-to-go itself (a dense loss makes V roughly (time left) x (loss now), a product an MLP fits
+        slowly). Any f_m keeps the baseline a function of (s_τ, τ), so the estimator stays unbiased.
+    :param gamma: γ of H_γ.
+    :param loss_feature: also feed the loss ℓ_{τ−1} that learner m received on the step into s_τ (in units of its
+        target scale; 0 with a flag at an episode's first step). It is known before a_τ is drawn, so a baseline of it
+        is still unbiased; where the loss is a function of the state (a dense loss such as a distance), it is the
+        one feature V is nearly proportional to, which the network would otherwise have to learn from the raw
+        state.
     :param leave_one_out: after subtracting γ^τ V_m(s_τ, τ), also subtract the leave-one-out mean of the residuals at
         each step (the other episodes' residuals only: still unbiased), which removes what V_m still misses on
         average, e.g. while it is young.
@@ -70,8 +80,12 @@ class LocalCritics(nn.Module):
 
     def __init__(self, n_learners: int, observation_space: spaces.Space, net_arch: list[int],
                  activation_fn: type[nn.Module] = nn.Tanh, learning_rate: float = 1e-3, n_epochs: int = 10,
-                 time_feature: bool = True, horizon: int = 1, leave_one_out: bool = True) -> None:
+                 time_feature: bool = True, horizon: int = 1, leave_one_out: bool = True, time_left: bool = False,
+                 gamma: float = 1.0, loss_feature: bool = False) -> None:
         super().__init__()
+        self.loss_feature = bool(loss_feature)
+        self.time_left = bool(time_left)
+        self.gamma = float(gamma)
         self.n_learners = n_learners
         self.observation_space = observation_space
         self.n_epochs = n_epochs
@@ -80,15 +94,17 @@ class LocalCritics(nn.Module):
         self.horizon = max(1, int(horizon))
         in_features = (sum(get_flattened_obs_dim(s) for s in observation_space.spaces.values())
                        if isinstance(observation_space, spaces.Dict) else get_flattened_obs_dim(observation_space))
-        self.net = StackedMLP(n_learners, in_features + self.time_feature, [*net_arch, 1], activation_fn)
+        self.net = StackedMLP(n_learners, in_features + self.time_feature + 2 * self.loss_feature, [*net_arch, 1],
+                              activation_fn)
         self.net.reset_parameters(hidden_gain=float(np.sqrt(2)), output_gain=1.0)  # SB3's critic initialisation
         # learner m's running RMS of its targets (0: not set yet, so the first baseline is 0)
         self.register_buffer("scale", th.zeros(n_learners))
         self.optimizer = th.optim.Adam(self.net.parameters(), lr=learning_rate)
 
-    def features(self, obs: Any, steps: Any = None) -> th.Tensor:
-        """Preprocessed, flattened observations ``(..., M, in)`` (one-hot, image scaling as SB3 does), and the time
-        feature from ``steps`` ``(..., M)``, each step's position in its episode."""
+    def features(self, obs: Any, steps: Any = None, last_loss: Any = None) -> th.Tensor:
+        """Preprocessed, flattened observations ``(..., M, in)`` (one-hot, image scaling as SB3 does), the time
+        feature from ``steps`` ``(..., M)``, each step's position in its episode, and the loss feature from
+        ``last_loss`` ``(..., M)``, the loss received on the step into each state (ignored at τ = 0)."""
         def flat(x: th.Tensor, space: spaces.Space) -> th.Tensor:
             shape = get_obs_shape(space)  # as the rollout buffer stores it: (1,) for Discrete
             lead = x.shape[: x.dim() - len(shape)]
@@ -104,40 +120,61 @@ class LocalCritics(nn.Module):
                 raise ValueError("these critics use the time feature: pass every step's position in its episode")
             time = th.as_tensor(steps, dtype=out.dtype, device=out.device) / self.horizon
             out = th.cat([out, time.reshape(*out.shape[:-1], 1)], dim=-1)
+        if self.loss_feature:
+            if steps is None or last_loss is None:
+                raise ValueError("these critics use the loss feature: pass every step's position and the loss "
+                                 "received on the step into it")
+            later = (th.as_tensor(steps, device=out.device) > 0).reshape(*out.shape[:-1]).to(out.dtype)
+            scale = th.where(self.scale > 0, self.scale, th.ones_like(self.scale)).to(out.dtype)
+            loss = th.as_tensor(last_loss, dtype=out.dtype, device=out.device).reshape(*out.shape[:-1]) * later
+            out = th.cat([out, (loss / scale)[..., None], later[..., None]], dim=-1)
         return out
 
-    def forward(self, obs: Any, steps: Any = None) -> th.Tensor:
+    def steps_left(self, steps: Any, like: th.Tensor) -> th.Tensor:
+        """H_γ(τ) = Σ_{j < horizon − τ} γ^j (at least 1), shaped like ``like``; all ones without ``time_left``."""
+        if not self.time_left:
+            return th.ones_like(like)
+        if steps is None:
+            raise ValueError("these critics scale by the time left: pass every step's position in its episode")
+        left = (self.horizon - th.as_tensor(steps, device=like.device).to(th.float64)).clamp(min=1.0)
+        h = left if self.gamma == 1.0 else (1.0 - self.gamma**left) / (1.0 - self.gamma)
+        return h.reshape(like.shape).to(like.dtype)
+
+    def forward(self, obs: Any, steps: Any = None, last_loss: Any = None) -> th.Tensor:
         """V_m in units of learner m's target scale."""
-        return self.net(self.features(obs, steps)).squeeze(-1)
+        out = self.net(self.features(obs, steps, last_loss)).squeeze(-1)
+        return out * self.steps_left(steps, out)
 
     @th.no_grad()
-    def values(self, obs: Any, steps: Any = None) -> np.ndarray:
+    def values(self, obs: Any, steps: Any = None, last_loss: Any = None) -> np.ndarray:
         """V_m(s) as a float64 array, detached: the baseline of this iteration, taken BEFORE :meth:`fit`."""
-        return (self(obs, steps) * self.scale).double().cpu().numpy()
+        return (self(obs, steps, last_loss) * self.scale).double().cpu().numpy()
 
-    def fit(self, obs: Any, targets: np.ndarray, mask: np.ndarray, steps: Any = None) -> float:
+    def fit(self, obs: Any, targets: np.ndarray, mask: np.ndarray, steps: Any = None, last_loss: Any = None) -> float:
         """``n_epochs`` Adam steps on Σ_m mean_τ (V_m(s_τ) − G_τ)² / scale_m² over each learner's own kept steps.
 
         :param obs: ``(n, M, *obs_shape)``.
         :param targets: ``(n, M)`` loss-to-go G_τ.
         :param mask: ``(n, M)`` which steps count (kept episodes).
         :param steps: ``(n, M)`` each step's position in its episode (for the time feature).
+        :param last_loss: ``(n, M)`` the loss received on the step into each state (for the loss feature).
         :return: the mean squared error (in the targets' units) before the first step.
         """
         device = next(self.parameters()).device
         target = th.as_tensor(targets, dtype=th.float32, device=device)
         weight = th.as_tensor(mask, dtype=th.float32, device=device)
         weight = weight / weight.sum(dim=0, keepdim=True).clamp(min=1.0)  # a mean per learner
-        with th.no_grad():
-            rms = (weight * target**2).sum(dim=0).sqrt()
+        left = self.steps_left(steps, target)
+        with th.no_grad():  # the scale of what the network outputs: the loss-to-go per step left
+            rms = (weight * (target / left) ** 2).sum(dim=0).sqrt()
             fresh = self.scale == 0
             self.scale.copy_(th.where(fresh, rms, (1 - SCALE_MOMENTUM) * self.scale + SCALE_MOMENTUM * rms))
             self.scale.clamp_(min=1e-8)
         scaled = target / self.scale
-        features = self.features(obs, steps).detach()
+        features = self.features(obs, steps, last_loss).detach()
         first = float("nan")
         for epoch in range(self.n_epochs):
-            error = self.net(features).squeeze(-1) - scaled
+            error = self.net(features).squeeze(-1) * left - scaled
             loss = (weight * error**2).sum()  # Σ_m of learner m's own mean: members do not share gradients
             if epoch == 0:
                 first = float((weight * (error.detach() * self.scale) ** 2).sum()) / self.n_learners
