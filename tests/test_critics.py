@@ -141,6 +141,9 @@ def test_critic_options_are_checked() -> None:
         LAPG("MlpPolicy", "CartPole-v1", baseline="critic", critic_kwargs=dict(learning_rate=-1))
     with pytest.raises(ValueError, match="critic_kwargs has unknown keys"):
         LAPG("MlpPolicy", "CartPole-v1", baseline="critic", critic_kwargs=dict(lr=1e-3))
+    for key in ("time_left", "loss_feature"):
+        with pytest.raises(ValueError, match=rf"critic_kwargs\['{key}'\]='yes' is invalid: True or False"):
+            LAPG("MlpPolicy", "CartPole-v1", baseline="critic", critic_kwargs={key: "yes"})
     assert N_STATES == 2
 
 

@@ -68,8 +68,11 @@ class LAPG(AggregatedPolicyGradient):
         ``False``/``"none"`` (the paper's estimator)
     :param critic_kwargs: with ``baseline="critic"``: ``net_arch`` (default ``[64, 64]``), ``learning_rate``
         (Adam, default 1e-3), ``n_epochs`` (full-batch steps per iteration, default 10), ``activation_fn``,
-        ``time_feature`` (default ``True``: τ / horizon is an input) and ``horizon`` (default: the env's episode
-        cap, ``spec.max_episode_steps`` or ``max_cycles``, else ``n_steps``)
+        ``time_feature`` (default ``True``: τ / horizon is an input), ``time_left`` (default ``True``: V_m is the
+        discounted number of steps left times the network's output), ``loss_feature`` (default ``True``: the loss
+        received on the step into s_τ is an input), ``leave_one_out`` (default ``True``: then the leave-one-out
+        mean of the residuals) and ``horizon`` (default: the env's episode cap, ``spec.max_episode_steps`` or
+        ``max_cycles``, else ``n_steps``)
     :param D: D, the number of past parameter differences in the LAPG condition
     :param xi: ξ, the weight of the parameter-movement term; ``None`` means 1/D (the paper's choice)
     :param sigma2: σ²_m: a number used for every learner, or ``"batch"`` for an on-the-fly estimate of the variance
