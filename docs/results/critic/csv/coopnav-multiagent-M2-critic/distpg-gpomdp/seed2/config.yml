@@ -1,7 +1,7 @@
 algo: distpg
 entry: coopnav-multiagent-M2-critic
 conf_file: /work/main/zoo_configs/distpg.yml
-source: /work/main/zoo_configs/distpg.yml:152
+source: /work/main/zoo_configs/distpg.yml:166
 seed: 2
 n_timesteps: 64000
 overrides: {}

@@ -1,7 +1,7 @@
 algo: lapg
 entry: coopnav-multiagent-M2-critic
 conf_file: /work/main/zoo_configs/lapg.yml
-source: /work/main/zoo_configs/lapg.yml:189
+source: /work/main/zoo_configs/lapg.yml:223
 seed: 4
 n_timesteps: 64000
 overrides: {}
@@ -27,3 +27,5 @@ entry_as_read:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale
+  upload: fresh

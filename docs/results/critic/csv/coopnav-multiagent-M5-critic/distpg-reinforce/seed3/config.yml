@@ -1,7 +1,7 @@
 algo: distpg
 entry: coopnav-multiagent-M5-critic
 conf_file: /work/main/zoo_configs/distpg.yml
-source: /work/main/zoo_configs/distpg.yml:167
+source: /work/main/zoo_configs/distpg.yml:181
 seed: 3
 n_timesteps: 150000
 overrides: {}

@@ -1,7 +1,7 @@
 algo: lapg
 entry: coopnav-multiagent-M5-critic
 conf_file: /work/main/zoo_configs/lapg.yml
-source: /work/main/zoo_configs/lapg.yml:206
+source: /work/main/zoo_configs/lapg.yml:242
 seed: 4
 n_timesteps: 150000
 overrides: {}
@@ -30,3 +30,5 @@ entry_as_read:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale
+  upload: fresh

@@ -1,7 +1,7 @@
 algo: lapg
 entry: coopnav-parallel-M2-critic
 conf_file: /work/main/zoo_configs/lapg.yml
-source: /work/main/zoo_configs/lapg.yml:151
+source: /work/main/zoo_configs/lapg.yml:163
 seed: 3
 n_timesteps: 120000
 overrides: {}
@@ -28,3 +28,5 @@ entry_as_read:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale
+  upload: fresh

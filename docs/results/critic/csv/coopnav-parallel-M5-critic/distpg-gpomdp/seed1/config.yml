@@ -1,7 +1,7 @@
 algo: distpg
 entry: coopnav-parallel-M5-critic
 conf_file: /work/main/zoo_configs/distpg.yml
-source: /work/main/zoo_configs/distpg.yml:135
+source: /work/main/zoo_configs/distpg.yml:149
 seed: 1
 n_timesteps: 200000
 overrides: {}

@@ -1,7 +1,7 @@
 algo: lapg
 entry: coopnav-parallel-M5-critic
 conf_file: /work/main/zoo_configs/lapg.yml
-source: /work/main/zoo_configs/lapg.yml:170
+source: /work/main/zoo_configs/lapg.yml:202
 seed: 1
 n_timesteps: 200000
 overrides: {}
@@ -31,3 +31,5 @@ entry_as_read:
   estimator: gpomdp
   D: 10
   sigma2: 0.0
+  innovation: stale
+  upload: fresh
