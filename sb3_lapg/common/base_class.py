@@ -627,7 +627,8 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         self._check_rollout_coverage()
         kind = baseline_kind(self.baseline)
         # the critic baseline of iteration k is V_m as it was BEFORE fitting on iteration k's batch (unbiased)
-        values = self._critic_values() if kind == "critic" else None
+        inputs = self._critic_inputs() if kind == "critic" else None  # one pass for the baseline and the fit
+        values = self._critic_values(inputs) if inputs is not None else None
         applied = "critic_loo" if kind == "critic" and self.critics.leave_one_out else kind
         batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma,
                                             self.estimator, per_episode=self.per_episode_gradients,
@@ -635,7 +636,7 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         fresh, estimated_sigma2 = self._learner_gradients(batch)
         reference = None if anchors is None else self.same_sample_gradients(batch, anchors)
         if kind == "critic":
-            self._fit_critics()
+            self._fit_critics(inputs)
         sigma2 = np.asarray(self.rule_variance(estimated_sigma2), dtype=np.float64)
         for m in range(self.n_learners):
             if not bool(th.isfinite(fresh[m]).all()):
@@ -733,17 +734,17 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
         return (self._by_learner(buffer.observations), self._by_learner(steps_in_episode(buffer.episode_starts)),
                 self._by_learner(last_loss))
 
-    def _critic_values(self) -> np.ndarray:
-        """V_m(s_t) of the learner of every sub-env, ``(n_steps, n_envs)``."""
-        obs, steps, last_loss = self._critic_inputs()
+    def _critic_values(self, inputs: tuple[Any, th.Tensor, th.Tensor] | None = None) -> np.ndarray:
+        """V_m(s_t) of the learner of every sub-env, ``(n_steps, n_envs)``; ``inputs`` from :meth:`_critic_inputs`."""
+        obs, steps, last_loss = inputs if inputs is not None else self._critic_inputs()
         return self.critics.values(obs, steps, last_loss).reshape(self.rollout_buffer.rewards.shape)
 
-    def _fit_critics(self) -> None:
+    def _fit_critics(self, inputs: tuple[Any, th.Tensor, th.Tensor] | None = None) -> None:
         """Each V_m regresses learner m's own discounted loss-to-go on its own kept steps."""
         buffer = self.rollout_buffer
         ids, _ = episode_ids(buffer.episode_starts, self.rollout_last_dones)
         targets = loss_to_go(-buffer.rewards, ids, self.gamma)
-        obs, steps, last_loss = self._critic_inputs()
+        obs, steps, last_loss = inputs if inputs is not None else self._critic_inputs()
         mse = self.critics.fit(obs, self._by_learner(targets).cpu().numpy(), self._by_learner(ids >= 0).cpu().numpy(),
                                steps, last_loss)
         self.logger.record("train/critic_loss", mse)
