@@ -18,7 +18,7 @@ from sb3_lapg import LAPG
 from sb3_lapg.common.estimators import episode_ids
 from sb3_lapg.envs import cooperative_navigation_v0
 from sb3_lapg.wrappers import AgentVecEnv, LearnerRewardScale
-from tests.model_files import rewrite_torch_variables
+from tests.model_files import continue_both, rewrite_torch_variables
 from tests.tabular import (
     HORIZON,
     TabularMDP,
@@ -291,11 +291,7 @@ def test_anchors_follow_the_uploads_and_save_load_resumes_exactly(tmp_path) -> N
     loaded = LAPG.load(tmp_path / "model", env=model.get_env())
     assert loaded.innovation == "same_sample" and loaded.is_clip == 5.0
     assert th.equal(loaded.anchor_parameters, model.anchor_parameters)
-    for run in (model, loaded):
-        run.set_random_seed(11)
-        run.learn(3 * 2 * 64, reset_num_timesteps=False)
-    assert th.equal(loaded.parameter_vector(), model.parameter_vector())
-    np.testing.assert_array_equal(loaded.communication.uploads, model.communication.uploads)
+    continue_both(model, loaded, 3 * 2 * 64)
 
 
 def test_a_file_without_anchors_cannot_resume(tmp_path) -> None:

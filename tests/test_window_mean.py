@@ -19,7 +19,7 @@ from sb3_lapg import LAPG
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.envs import cooperative_navigation_v0
 from sb3_lapg.wrappers import LearnerRewardScale
-from tests.model_files import rewrite_torch_variables
+from tests.model_files import continue_both, rewrite_torch_variables
 from tests.tabular import HORIZON, TabularMDP, exact_return_and_estimator_moments
 
 SCALES = [1.0, 0.5]
@@ -163,11 +163,7 @@ def test_save_load_mid_window_resumes_exactly(tmp_path) -> None:
     loaded = LAPG.load(tmp_path / "model", env=model.get_env())
     assert loaded.upload == "window_mean"
     assert th.equal(loaded._window_sum, model._window_sum) and th.equal(loaded._window_count, model._window_count)
-    for run in (model, loaded):
-        run.set_random_seed(11)
-        run.learn(4 * 2 * 64, reset_num_timesteps=False)
-    assert th.equal(loaded.parameter_vector(), model.parameter_vector())
-    np.testing.assert_array_equal(loaded.communication.uploads, model.communication.uploads)
+    continue_both(model, loaded, 4 * 2 * 64)
 
 
 def test_a_file_without_or_with_invalid_windows_is_refused(tmp_path) -> None:
