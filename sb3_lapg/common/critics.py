@@ -74,8 +74,9 @@ class LocalCritics(nn.Module):
         each step (the other episodes' residuals only: still unbiased), which removes what V_m still misses on
         average, e.g. while it is young.
 
-    Every V_m regresses its targets divided by a running root-mean-square of learner m's own targets, so one
-    stepsize fits learners of any reward scale; :meth:`values` multiplies the scale back.
+    Every V_m regresses its targets divided by a running root-mean-square of learner m's own targets (per step left,
+    G_τ / H_γ(τ), with ``time_left``), so one stepsize fits learners of any reward scale; :meth:`values` multiplies
+    the scale back.
     """
 
     def __init__(self, n_learners: int, observation_space: spaces.Space, net_arch: list[int],
