@@ -1,8 +1,8 @@
-"""Throughput of the vectorised Cooperative Navigation against mpe2's simple_spread_v3.
+"""Throughput of the vectorised Cooperative Navigation against mpe2's simple_spread (v4 on mpe2 1.2, v3 on 1.1).
 
 For every N in {2, 5} and B in {1, 64} copies, random discrete actions, a reset at the end of each 25-step episode:
 
-- ``mpe2 parallel_env``: B separate ``simple_spread_v3.parallel_env`` stepped in a Python loop (the reference);
+- ``mpe2 parallel_env``: B separate ``simple_spread.parallel_env`` stepped in a Python loop (the reference);
 - ``ours parallel_env``: B separate ``cooperative_navigation_v0.parallel_env`` in the same loop (same API);
 - ``ours vec_env``: one ``cooperative_navigation_v0.vec_env(n_envs=B)`` (joint actions, one SB3 step);
 - ``ours agent_vec_env``: one ``cooperative_navigation_v0.agent_vec_env(n_copies=B)`` (one sub-env per agent);
@@ -20,6 +20,7 @@ of them alike; ratios are against the reference of the same cell. Usage::
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import os
 import platform
 import statistics
@@ -30,6 +31,7 @@ from collections.abc import Callable
 import numpy as np
 
 from sb3_lapg.envs import cooperative_navigation_v0
+from sb3_lapg.envs.cooperative_navigation.mpe2_reference import mpe2_simple_spread
 
 MAX_CYCLES = 25
 POOL = 200  # pre-drawn random action steps, cycled through, so drawing them is not timed
@@ -111,12 +113,13 @@ def main() -> None:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
 
     warnings.filterwarnings("ignore", category=DeprecationWarning)
-    from mpe2 import simple_spread_v3  # test/benchmark-only dependency
+    simple_spread = mpe2_simple_spread()  # v4 (mpe2 1.2) or v3 (mpe2 1.1); a test/benchmark-only dependency
 
     rng = np.random.default_rng(0)
     print(
         f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()},"
-        f" numpy {np.__version__}; {args.rounds} alternating rounds of {min_seconds:g} s per implementation,"
+        f" numpy {np.__version__}, mpe2 {importlib.metadata.version('mpe2')} ({simple_spread.__name__});"
+        f" {args.rounds} alternating rounds of {min_seconds:g} s per implementation,"
         f" random actions, max_cycles={MAX_CYCLES}"
     )
     print()
@@ -129,7 +132,7 @@ def main() -> None:
                 (
                     "mpe2 parallel_env (loop)",
                     None,
-                    parallel_loop(lambda n=n: simple_spread_v3.parallel_env(N=n), n, b, rng),
+                    parallel_loop(lambda n=n: simple_spread.parallel_env(N=n), n, b, rng),
                 ),
                 (
                     "ours parallel_env (loop)",
@@ -150,7 +153,7 @@ def main() -> None:
                 ),
             ]
             if b == 1:
-                timers.append(("mpe2 env (AEC)", None, aec_env(lambda n=n: simple_spread_v3.env(N=n), n, rng)))
+                timers.append(("mpe2 env (AEC)", None, aec_env(lambda n=n: simple_spread.env(N=n), n, rng)))
                 timers.append(
                     (
                         "ours env (AEC)",

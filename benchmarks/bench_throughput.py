@@ -76,11 +76,11 @@ PAPER_RULE = dict(innovation="stale", upload="fresh")
 def multi_agent(args: argparse.Namespace, total: int) -> None:
     import functools
 
-    from mpe2 import simple_spread_v3
-
     from sb3_lapg.envs import cooperative_navigation_v0
+    from sb3_lapg.envs.cooperative_navigation.mpe2_reference import mpe2_simple_spread
     from sb3_lapg.wrappers import AgentVecEnv
 
+    simple_spread = mpe2_simple_spread()  # v4 (mpe2 1.2) or v3 (mpe2 1.1)
     n_copies, horizon = 16, 20
     common = dict(n_steps=200, seed=0, policy_kwargs=dict(net_arch=[64, 64]))
     rule = PAPER_RULE
@@ -92,7 +92,7 @@ def multi_agent(args: argparse.Namespace, total: int) -> None:
                                  reward="simple_spread", max_cycles=horizon)
         theirs = functools.partial(
             AgentVecEnv,
-            [functools.partial(simple_spread_v3.parallel_env, N=n_agents, max_cycles=horizon)] * n_copies,
+            [functools.partial(simple_spread.parallel_env, N=n_agents, max_cycles=horizon)] * n_copies,
         )
         makers = {
             "A2C, shared MlpPolicy, our env": lambda ours=ours: A2C("MlpPolicy", ours(), **common),

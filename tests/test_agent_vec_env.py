@@ -1,26 +1,27 @@
 """AgentVecEnv (PettingZoo ParallelEnv copies -> SB3 VecEnv over agents) and its vectorised fast path.
 
-References: independent mpe2 simple_spread_v3 copies stepped by hand, and AgentVecEnv over our ParallelEnv for the
-fast path (the ParallelEnv itself is checked against mpe2 in test_cooperative_navigation.py).
+References: independent mpe2 simple_spread (v4 or v3) copies stepped by hand, and AgentVecEnv over our ParallelEnv
+for the fast path (the ParallelEnv itself is checked against mpe2 in test_cooperative_navigation.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from mpe2 import simple_adversary_v3, simple_spread_v3
+from mpe2 import simple_adversary_v3
 from stable_baselines3 import PPO
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 
 from sb3_lapg.envs import cooperative_navigation_v0
 from sb3_lapg.wrappers.agent_vec_env import AgentVecEnv
+from tests.mpe2_reference import simple_spread
 
 B, N, T = 3, 3, 6
 
 
 def _mpe_fns(n_copies: int = B, **kwargs):
-    return [lambda: simple_spread_v3.parallel_env(N=N, max_cycles=T, **kwargs) for _ in range(n_copies)]
+    return [lambda: simple_spread.parallel_env(N=N, max_cycles=T, **kwargs) for _ in range(n_copies)]
 
 
 def test_grouping_attributes() -> None:
@@ -35,7 +36,7 @@ def test_grouping_attributes() -> None:
     assert venv.env_index(2, "agent_1") == 7 == venv.env_index(2, 1)
     np.testing.assert_array_equal(venv.indices_of_copy(1), [3, 4, 5])
     np.testing.assert_array_equal(venv.indices_of_agent("agent_2"), [2, 5, 8])
-    assert venv.observation_space == simple_spread_v3.parallel_env(N=N).observation_space("agent_0")
+    assert venv.observation_space == simple_spread.parallel_env(N=N).observation_space("agent_0")
 
 
 @pytest.mark.parametrize("continuous", [False, True])
@@ -104,7 +105,7 @@ def test_attribute_access_and_wrapping() -> None:
     assert venv.get_attr("tag", indices=[4]) == ["x"]  # same copy
     assert not venv.has_attr("tag")  # copies 0 and 2 do not have it
     assert venv.env_is_wrapped(Monitor) == [True] * 9
-    assert venv.env_is_wrapped(simple_spread_v3.raw_env, indices=[0]) == [True]
+    assert venv.env_is_wrapped(simple_spread.raw_env, indices=[0]) == [True]
     with pytest.warns(UserWarning, match="already wrapped with a `Monitor`"):
         VecMonitor(venv)
 
@@ -123,14 +124,14 @@ def test_options_per_copy() -> None:
 def test_validation() -> None:
     with pytest.raises(ValueError, match="share one observation space and one action space"):
         AgentVecEnv([lambda: simple_adversary_v3.parallel_env()])
-    env = simple_spread_v3.parallel_env(N=2)
+    env = simple_spread.parallel_env(N=2)
     with pytest.raises(ValueError, match="distinct ParallelEnv instances"):
         AgentVecEnv([env, env])
     with pytest.raises(ValueError, match="non-empty sequence"):
         AgentVecEnv([])
     with pytest.raises(ValueError, match="same possible_agents"):
-        AgentVecEnv([lambda: simple_spread_v3.parallel_env(N=2), lambda: simple_spread_v3.parallel_env(N=3)])
-    venv = AgentVecEnv([lambda: simple_spread_v3.parallel_env(N=2)])
+        AgentVecEnv([lambda: simple_spread.parallel_env(N=2), lambda: simple_spread.parallel_env(N=3)])
+    venv = AgentVecEnv([lambda: simple_spread.parallel_env(N=2)])
     with pytest.raises(ValueError, match="leading dimension num_envs=2"):
         venv.step(np.zeros(3, dtype=np.int64))
 

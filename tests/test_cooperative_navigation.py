@@ -1,4 +1,5 @@
-"""Cooperative Navigation: parity with mpe2's simple_spread_v3, the LAPG reward mode, and the Gymnasium/SB3 checkers.
+"""Cooperative Navigation: parity with mpe2's simple_spread (v4, or v3 on mpe2 1.1), the LAPG reward mode, and the
+Gymnasium/SB3 checkers.
 
 References are independent of the code under test: mpe2 trajectories, plain-Python recomputations from mpe2's
 world state, Gymnasium / SB3 checkers and SB3's DummyVecEnv + Monitor. PettingZoo's own test suite, the AEC env and
@@ -7,6 +8,7 @@ the render modes are in test_pettingzoo_api.py.
 
 from __future__ import annotations
 
+import inspect
 import os
 import subprocess
 import sys
@@ -17,7 +19,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
-from mpe2 import simple_spread_v3
 from stable_baselines3 import A2C
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -25,6 +26,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_lapg.envs import COOPERATIVE_NAVIGATION_ID, cooperative_navigation_v0, register_envs
+from sb3_lapg.envs.cooperative_navigation.checks import MPE2_FIXED_OPTIONS
+from tests.mpe2_reference import MPE2_VERSION, SIMPLE_SPREAD_NAME, simple_spread
 
 
 @pytest.fixture(autouse=True)
@@ -87,7 +90,7 @@ def test_simple_spread_parity_with_mpe2(N: int, continuous: bool, local_ratio: f
         ours = cooperative_navigation_v0.parallel_env(
             N=N, reward="simple_spread", local_ratio=local_ratio, continuous_actions=continuous
         )
-        ref = simple_spread_v3.parallel_env(N=N, local_ratio=local_ratio, continuous_actions=continuous)
+        ref = simple_spread.parallel_env(N=N, local_ratio=local_ratio, continuous_actions=continuous)
         obs, _ = ours.reset(seed=seed)
         obs_ref, _ = ref.reset(seed=seed)
         # initial state: what mpe2 drew, and what default_rng(seed) draws (agents first, then landmarks)
@@ -121,6 +124,73 @@ def test_simple_spread_parity_with_mpe2(N: int, continuous: bool, local_ratio: f
             contacts += _n_contacts(pos_ref)
         assert steps == 25 and ours.agents == [] and ref.agents == []
     assert contacts > 0, "the episodes should exercise the contact force and the collision penalty"
+
+
+#: constructor arguments of mpe2's simple_spread that this package implements under the same name
+OWN_ARGUMENTS = {"N", "local_ratio", "max_cycles", "continuous_actions", "render_mode"}
+#: a value other than mpe2's default for each fixed option: one mpe2 itself accepts
+OTHER_VALUE = {bool: lambda d: not d, str: lambda d: "masked", type(None): lambda d: 1}
+
+
+def _mpe2_options() -> dict[str, object]:
+    """The installed mpe2's simple_spread options that are not ours, with mpe2's defaults (read off its signature, so
+    an option a new mpe2 adds shows up here)."""
+    params = inspect.signature(simple_spread.raw_env.__init__).parameters
+    return {n: p.default for n, p in params.items() if n != "self" and n not in OWN_ARGUMENTS}
+
+
+def test_every_mpe2_option_is_known_and_fixed_at_mpe2s_default() -> None:
+    options = _mpe2_options()
+    unknown = set(options) - set(MPE2_FIXED_OPTIONS)
+    assert not unknown, (f"mpe2 {MPE2_VERSION} ({SIMPLE_SPREAD_NAME}) has options the package neither implements "
+                         f"nor refuses: {unknown}")
+    for name, default in options.items():
+        assert MPE2_FIXED_OPTIONS[name][0] == default, (name, default)
+    if SIMPLE_SPREAD_NAME == "simple_spread_v4":  # v4's new partial-observability options are among them
+        assert {"radius", "knn_mode", "terminate_on_success"} <= set(options)
+
+
+@pytest.mark.parametrize("name", sorted(MPE2_FIXED_OPTIONS))
+def test_an_mpe2_option_other_than_its_default_is_refused_by_name(name: str) -> None:
+    fixed = MPE2_FIXED_OPTIONS[name][0]
+    other = 0.5 if name == "radius" else OTHER_VALUE[type(fixed)](fixed)
+    message = rf"^{name}={other!r} is not supported: cooperative_navigation_v0 reproduces mpe2's simple_spread with "
+    for make in (cooperative_navigation_v0.parallel_env, cooperative_navigation_v0.env,
+                 cooperative_navigation_v0.vec_env, cooperative_navigation_v0.agent_vec_env):
+        with pytest.raises(ValueError, match=message) as info:
+            make(N=2, **{name: other})
+        assert "\n" not in str(info.value)
+    with pytest.raises(ValueError, match=message):
+        gym.make(COOPERATIVE_NAVIGATION_ID, N=2, **{name: other})
+    if name in _mpe2_options():  # mpe2 itself takes that value: it is a real option, not a typo
+        simple_spread.parallel_env(N=2, **{name: other}).reset(seed=0)
+
+
+def test_an_unknown_keyword_is_still_a_type_error() -> None:
+    with pytest.raises(TypeError, match="unexpected keyword argument 'terminate_on_sucess'"):
+        cooperative_navigation_v0.parallel_env(N=2, terminate_on_sucess=True)
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_parity_with_mpe2_given_its_options_at_their_defaults(continuous: bool) -> None:
+    """Every mpe2 option passed explicitly at its default, to both: the same episode, truncated (never terminated)
+    on the last cycle in v3 and v4 alike (v4 gives success precedence only with terminate_on_success=True)."""
+    options = _mpe2_options()
+    ours = cooperative_navigation_v0.parallel_env(N=3, reward="simple_spread", continuous_actions=continuous,
+                                                  max_cycles=8, **options)
+    ref = simple_spread.parallel_env(N=3, continuous_actions=continuous, max_cycles=8, **options)
+    obs, _ = ours.reset(seed=5)
+    obs_ref, _ = ref.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for step in range(8):
+        acts = _actions(rng, ref, ref.agents, continuous)
+        obs, rew, term, trunc, _ = ours.step(acts)
+        obs_ref, rew_ref, term_ref, trunc_ref, _ = ref.step(acts)
+        for a in obs_ref:
+            np.testing.assert_allclose(obs[a], obs_ref[a], rtol=0, atol=1e-5)
+            assert rew[a] == pytest.approx(rew_ref[a], abs=1e-5)
+        assert term == term_ref and trunc == trunc_ref
+        assert not any(term.values()) and all(trunc.values()) == (step == 7)
 
 
 def test_first_step_moves_nobody_and_velocity_follows_mpe2_integration() -> None:
@@ -165,7 +235,7 @@ def _expected_lapg(ref, coefs: np.ndarray, penalty: float) -> tuple[np.ndarray, 
 def test_lapg_rewards_and_observations_match_a_recomputation_from_mpe2(N: int) -> None:
     coefs = np.linspace(1.0, 0.2, N)
     ours = cooperative_navigation_v0.parallel_env(N=N, reward="lapg", reward_coefs=coefs, collision_penalty=0.7)
-    ref = simple_spread_v3.parallel_env(N=N)
+    ref = simple_spread.parallel_env(N=N)
     assert ours.observation_space("agent_0").shape == (6 * N + 2,)
     obs, _ = ours.reset(seed=5)
     ref.reset(seed=5)
@@ -274,7 +344,7 @@ def test_gymnasium_finds_the_id_from_a_fresh_interpreter_outside_the_repository(
 def test_gym_env_is_the_joint_view_of_mpe2(continuous: bool) -> None:
     N = 3
     env = gym.make(COOPERATIVE_NAVIGATION_ID, N=N, reward="simple_spread", continuous_actions=continuous)
-    ref = simple_spread_v3.parallel_env(N=N, continuous_actions=continuous)
+    ref = simple_spread.parallel_env(N=N, continuous_actions=continuous)
     assert env.action_space == (gym.spaces.Box(0, 1, (5 * N,)) if continuous else gym.spaces.MultiDiscrete([5] * N))
     obs, _ = env.reset(seed=9)
     ref.reset(seed=9)

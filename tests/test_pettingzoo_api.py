@@ -17,7 +17,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.error import DependencyNotInstalled
-from mpe2 import simple_spread_v3
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.test import (
     api_test,
@@ -33,6 +32,7 @@ from pettingzoo.utils.conversions import aec_to_parallel
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from sb3_lapg.envs import COOPERATIVE_NAVIGATION_ID, CooperativeNavigationParallelEnv, cooperative_navigation_v0
+from tests.mpe2_reference import simple_spread
 
 # discrete and continuous actions, both reward modes, N = 1 (no other agent), 2, 3 and 5
 CONFIGS = [
@@ -129,7 +129,7 @@ def _last(env: AECEnv) -> tuple:
 @pytest.mark.parametrize("continuous", [False, True])
 def test_aec_env_matches_mpe2_turn_by_turn(continuous: bool) -> None:
     ours = cooperative_navigation_v0.env(N=3, reward="simple_spread", continuous_actions=continuous)
-    ref = simple_spread_v3.env(N=3, continuous_actions=continuous)
+    ref = simple_spread.env(N=3, continuous_actions=continuous)
     ours.reset(seed=4)
     ref.reset(seed=4)
     rng = np.random.default_rng(0)

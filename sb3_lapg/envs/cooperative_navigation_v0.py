@@ -1,6 +1,6 @@
 """Cooperative Navigation (MPE ``simple_spread`` physics) with the LAPG paper's per-agent rewards.
 
-PettingZoo-style module (as ``mpe2.simple_spread_v3``; the implementation is in
+PettingZoo-style module (as ``mpe2.simple_spread_v4``; the implementation is in
 :mod:`sb3_lapg.envs.cooperative_navigation`)::
 
     from sb3_lapg.envs import cooperative_navigation_v0
@@ -13,7 +13,8 @@ PettingZoo-style module (as ``mpe2.simple_spread_v3``; the implementation is in
 Common keyword arguments: ``N=3``, ``reward="lapg"`` (or ``"simple_spread"``, mpe2's), ``local_ratio=0.5``,
 ``max_cycles=25``, ``continuous_actions=False``, ``reward_coefs=None``, ``collision_penalty=1.0``,
 ``spawn_low=-1.0``, ``spawn_high=1.0``, ``render_mode=None`` (or ``"human"``, ``"rgb_array"``; the VecEnvs take
-None or ``"rgb_array"``).
+None or ``"rgb_array"``). mpe2's own options (``terminate_on_success``, ``curriculum``, ``radius``, ``knn_mode``,
+``num_agent_neighbors``, ...) are accepted at mpe2's defaults and refused by name at any other value.
 """
 
 from sb3_lapg.envs.cooperative_navigation.cooperative_navigation import (

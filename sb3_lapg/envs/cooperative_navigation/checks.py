@@ -51,3 +51,35 @@ def check_spawn(low: Any, high: Any) -> tuple[np.ndarray, np.ndarray]:
             "coordinate"
         )
     return arrays[0], arrays[1]
+
+
+#: mpe2 ``simple_spread`` constructor options this package does not implement, with the value it reproduces exactly
+#: (mpe2's default for each). Passing that value is accepted and changes nothing; any other value is refused by name.
+#: v3 (mpe2 1.1) has the first six; v4 (mpe2 1.2) adds ``radius`` and ``knn_mode``. Why each is fixed:
+MPE2_FIXED_OPTIONS: dict[str, tuple[Any, str]] = {
+    "dynamic_rescaling": (True, "the renderer draws mpe2's default screen scaling only"),
+    "benchmark_data": (False, "mpe2's benchmark infos are not produced"),
+    "curriculum": (False, "the task is the paper's, with no curriculum stages"),
+    "terminate_on_success": (False, "episodes run to max_cycles (mpe2's default), never terminate"),
+    "num_agent_neighbors": (None, "agents observe every other agent (full observability, the paper's)"),
+    "num_landmark_neighbors": (None, "agents observe every landmark (full observability, the paper's)"),
+    "radius": (None, "agents observe every entity (full observability, the paper's)"),
+    "knn_mode": ("compact", "no partial observability, so no masked slot layout"),
+}
+
+
+def check_mpe2_options(options: dict[str, Any]) -> None:
+    """Accept mpe2 ``simple_spread`` options at the value reproduced exactly; refuse any other value by name.
+
+    A name that is neither ours nor mpe2's is a ``TypeError``, as Python gives for an unknown keyword.
+    """
+    for name, value in options.items():
+        if name not in MPE2_FIXED_OPTIONS:
+            raise TypeError(f"cooperative_navigation_v0 got an unexpected keyword argument {name!r}")
+        fixed, why = MPE2_FIXED_OPTIONS[name]
+        same = value is fixed if fixed is None or isinstance(fixed, bool) else value == fixed
+        if not same or (isinstance(fixed, bool) and not isinstance(value, (bool, np.bool_))):
+            raise ValueError(
+                f"{name}={short(value)} is not supported: cooperative_navigation_v0 reproduces mpe2's simple_spread "
+                f"with {name}={fixed!r} only ({why})"
+            )

@@ -26,12 +26,12 @@ class CooperativeNavigationAECEnv(parallel_to_aec_wrapper):
     """Cooperative Navigation as a PettingZoo AEC env: agents act in turn, the world steps after the last one.
 
     Rewards, terminations and truncations of a cycle appear once its last agent has acted, as in mpe2's
-    ``simple_spread_v3.env()`` (tested turn by turn against it). ``unwrapped`` is the
+    ``simple_spread_v4.env()`` / ``simple_spread_v3.env()`` (tested turn by turn against it). ``unwrapped`` is the
     :class:`CooperativeNavigationParallelEnv` that holds the world.
 
     :param kwargs: the arguments of :class:`CooperativeNavigationParallelEnv` (``N``, ``reward``, ``local_ratio``,
         ``max_cycles``, ``continuous_actions``, ``reward_coefs``, ``collision_penalty``, ``spawn_low``,
-        ``spawn_high``, ``render_mode``).
+        ``spawn_high``, ``render_mode``, and mpe2's options at their defaults).
     """
 
     def __init__(self, **kwargs: Any) -> None:

@@ -1,7 +1,8 @@
 """Batched Cooperative Navigation: B independent copies of an N-agent MPE world stepped as arrays.
 
 This is the engine behind every public interface in :mod:`sb3_lapg.envs.cooperative_navigation_v0` (PettingZoo
-ParallelEnv and AEC env, Gymnasium env, SB3 VecEnvs). Physics are mpe2's ``simple_spread_v3`` (see
+ParallelEnv and AEC env, Gymnasium env, SB3 VecEnvs). Physics are mpe2's ``simple_spread_v4`` (``_v3`` in mpe2 1.1;
+identical physics; see
 :mod:`sb3_lapg.envs.cooperative_navigation.physics`);
 two reward modes are offered:
 
@@ -25,7 +26,12 @@ import numpy as np
 from gymnasium.utils import seeding
 
 import sb3_lapg.envs.cooperative_navigation.physics as phys
-from sb3_lapg.envs.cooperative_navigation.checks import REWARD_MODES, check_reward_coefs, check_spawn
+from sb3_lapg.envs.cooperative_navigation.checks import (
+    REWARD_MODES,
+    check_mpe2_options,
+    check_reward_coefs,
+    check_spawn,
+)
 from sb3_lapg.validation import check_bool, check_choice, check_int, check_real, short
 
 #: caps on the world's size (a mistyped number should not exhaust memory: the pairwise terms are O(B·N²))
@@ -37,7 +43,7 @@ class CooperativeNavigationCore:
     """State and dynamics of ``n_copies`` worlds of ``N`` agents and ``N`` landmarks.
 
     Every copy has its own random generator, so copy ``c`` seeded with ``s`` draws exactly what a single
-    environment (or mpe2's ``simple_spread_v3``) seeded with ``s`` draws.
+    environment (or mpe2's ``simple_spread_v4`` / ``_v3``) seeded with ``s`` draws.
 
     :param n_copies: number of independent worlds B.
     :param N: number of agents (= number of landmarks).
@@ -50,6 +56,9 @@ class CooperativeNavigationCore:
     :param collision_penalty: penalty per overlapping other agent in ``"lapg"`` mode (default 1, as mpe2).
     :param spawn_low: lower corner of the uniform initial-position box, a number or (x, y) (default -1).
     :param spawn_high: upper corner of that box (default 1).
+    :param mpe2_options: mpe2 ``simple_spread`` options at the value reproduced exactly (mpe2's defaults, e.g.
+        ``terminate_on_success=False``, ``radius=None``); any other value is refused by name
+        (:data:`~sb3_lapg.envs.cooperative_navigation.checks.MPE2_FIXED_OPTIONS`).
     """
 
     def __init__(
@@ -64,7 +73,9 @@ class CooperativeNavigationCore:
         collision_penalty: float = 1.0,
         spawn_low: float | Sequence[float] = -1.0,
         spawn_high: float | Sequence[float] = 1.0,
+        **mpe2_options: Any,
     ) -> None:
+        check_mpe2_options(mpe2_options)
         self.n_copies = check_int("n_copies", n_copies, 1, MAX_COPIES)
         self.N = check_int("N", N, 1, MAX_AGENTS)
         self.reward_mode: str = check_choice("reward", reward, REWARD_MODES)

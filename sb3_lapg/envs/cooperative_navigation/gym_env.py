@@ -59,6 +59,7 @@ class CooperativeNavigationEnv(gym.Env):
         spawn_low: float | Sequence[float] = -1.0,
         spawn_high: float | Sequence[float] = 1.0,
         render_mode: str | None = None,
+        **mpe2_options: Any,
     ) -> None:
         self.core = CooperativeNavigationCore(
             1,
@@ -71,6 +72,7 @@ class CooperativeNavigationEnv(gym.Env):
             collision_penalty,
             spawn_low,
             spawn_high,
+            **mpe2_options,
         )
         self.observation_space, self.action_space = joint_spaces(self.core)
         self._renderer = WorldRenderer(self.core, render_mode)

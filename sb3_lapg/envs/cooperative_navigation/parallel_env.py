@@ -23,13 +23,16 @@ def agent_spaces(core: CooperativeNavigationCore) -> tuple[spaces.Box, spaces.Sp
 class CooperativeNavigationParallelEnv(ParallelEnv):
     """Cooperative Navigation as a PettingZoo ParallelEnv (one world, agents ``agent_0 .. agent_{N-1}``).
 
-    With ``reward="simple_spread"`` it reproduces ``mpe2.simple_spread_v3.parallel_env(N=N, local_ratio=...,
-    max_cycles=..., continuous_actions=...)``: same initial state for the same ``reset(seed=...)``, same
+    With ``reward="simple_spread"`` it reproduces mpe2's ``simple_spread_v4.parallel_env(N=N, local_ratio=...,
+    max_cycles=..., continuous_actions=...)`` (mpe2 1.2; ``simple_spread_v3`` of mpe2 1.1 alike, as both agree at
+    their defaults): same initial state for the same ``reset(seed=...)``, same
     observations and rewards for the same actions. Episodes are truncated (never terminated) after
     ``max_cycles`` steps, after which ``agents`` is empty until :meth:`reset`.
 
     See :class:`~sb3_lapg.envs.cooperative_navigation.core.CooperativeNavigationCore` for the arguments;
-    ``render_mode`` is None, ``"human"`` (a pygame window, drawn at every reset and step) or ``"rgb_array"``.
+    mpe2's other options are accepted at their defaults only (``terminate_on_success=False``,
+    ``radius=None``, ...) and refused by name otherwise; ``render_mode`` is None, ``"human"`` (a pygame window,
+    drawn at every reset and step) or ``"rgb_array"``.
     """
 
     metadata = {
@@ -51,6 +54,7 @@ class CooperativeNavigationParallelEnv(ParallelEnv):
         spawn_low: float | Sequence[float] = -1.0,
         spawn_high: float | Sequence[float] = 1.0,
         render_mode: str | None = None,
+        **mpe2_options: Any,
     ) -> None:
         self.core = CooperativeNavigationCore(
             1,
@@ -63,6 +67,7 @@ class CooperativeNavigationParallelEnv(ParallelEnv):
             collision_penalty,
             spawn_low,
             spawn_high,
+            **mpe2_options,
         )
         self.possible_agents = [f"agent_{i}" for i in range(self.core.N)]
         self.agents: list[str] = []
