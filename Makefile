@@ -1,24 +1,38 @@
 # Set-up and checks. `make demo` and `make test` each work on a fresh machine: they make a virtual environment,
-# install torch==2.13.0 FIRST (a CPU wheel; any other torch request downloads a multi-GB CUDA build), then the rest.
+# install torch==2.13.0 FIRST (a CPU wheel; any other torch request downloads a multi-GB CUDA build), then the rest
+# with the exact versions of requirements/lock.txt (as pip constraints), so that they give the same result next month.
+# `make test-latest` ignores the lock (newest releases); `make test-lowest` installs the lowest versions that
+# pyproject.toml claims (requirements/lowest.txt); `make lock` regenerates the lock.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+LOCK := requirements/lock.txt
+LOWEST := requirements/lowest.txt
+# pip itself is pinned too: a new pip can change resolution or refuse a constraint
+PIP_VERSION := 26.3.1
+PIP_TOOLS_VERSION := 7.7.0
+TORCH := torch==2.13.0
+TEST_EXTRAS := tests,extra,zoo,docs
+# the tests that compare with mpe2, re-run against the older mpe2 by test-latest (mpe2 1.1 has simple_spread_v3)
+MPE2_OLD := 1.1.1
+MPE2_TESTS := tests/test_cooperative_navigation.py tests/test_pettingzoo_api.py tests/test_agent_vec_env.py \
+	tests/test_multi_agent.py
 
-.PHONY: venv install install-test demo test lint docs bench clean
+.PHONY: venv install install-test demo test lint docs bench clean lock test-latest test-lowest
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet "pip==$(PIP_VERSION)"
 
 venv: $(BIN)/python
 
 install: venv
-	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[extra]"
+	$(BIN)/pip install --quiet -c $(LOCK) $(TORCH)
+	$(BIN)/pip install --quiet -c $(LOCK) -e ".[extra]"
 
 install-test: venv
-	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[tests,extra,zoo,docs]" torch==2.13.0
+	$(BIN)/pip install --quiet -c $(LOCK) $(TORCH)
+	$(BIN)/pip install --quiet -c $(LOCK) -e ".[$(TEST_EXTRAS)]"
 
 demo: install
 	$(BIN)/python -m sb3_lapg.demo
@@ -33,6 +47,43 @@ test: install-test lint
 	$(BIN)/python -m pytest -q
 	$(MAKE) docs
 
+# Regenerate the lock from pyproject.toml's ranges (every extra) and requirements/torch.in, with pip-tools in a venv
+# of its own. torch is written without the local build tag, so that the lock also works where PyPI's build is used.
+lock:
+	rm -rf .venv-lock
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install --quiet "pip==$(PIP_VERSION)" "pip-tools==$(PIP_TOOLS_VERSION)"
+	.venv-lock/bin/pip-compile --quiet --all-extras --strip-extras --allow-unsafe --no-emit-index-url \
+		--no-emit-find-links --upgrade -o $(LOCK) pyproject.toml requirements/torch.in
+	sed -i 's/^torch==\([0-9.]*\)+[a-z0-9]*$$/torch==\1/' $(LOCK)
+	rm -rf .venv-lock
+
+# Tomorrow's dependencies: a fresh venv with the newest release of everything (the lock ignored; torch stays the CPU
+# wheel, override with TORCH=...), the same checks as `make test`, then the mpe2 parity tests again on mpe2 1.1.
+test-latest:
+	rm -rf .venv-latest
+	$(PYTHON) -m venv .venv-latest
+	.venv-latest/bin/python -m pip install --quiet --upgrade pip
+	.venv-latest/bin/pip install --quiet $(TORCH)
+	.venv-latest/bin/pip install --quiet --upgrade --upgrade-strategy eager -e ".[$(TEST_EXTRAS)]"
+	.venv-latest/bin/pip list --format=freeze > .venv-latest/versions.txt
+	.venv-latest/bin/ruff check .
+	.venv-latest/bin/python -m pytest -q
+	.venv-latest/bin/python -m sphinx -W --keep-going -q -b html docs docs/_build/html-latest
+	.venv-latest/bin/pip install --quiet "mpe2==$(MPE2_OLD)"
+	.venv-latest/bin/python -m pytest -q $(MPE2_TESTS)
+
+# The lowest versions pyproject.toml claims (requirements/lowest.txt), in a fresh venv: the test suite without the
+# RL Zoo and docs extras (whose own lower bounds are checked by the zoo tests under the lock).
+test-lowest:
+	rm -rf .venv-lowest
+	$(PYTHON) -m venv .venv-lowest
+	.venv-lowest/bin/python -m pip install --quiet "pip==$(PIP_VERSION)"
+	.venv-lowest/bin/pip install --quiet -c $(LOWEST) $(TORCH)
+	.venv-lowest/bin/pip install --quiet -c $(LOWEST) -e ".[tests,extra]"
+	.venv-lowest/bin/pip list --format=freeze > .venv-lowest/versions.txt
+	.venv-lowest/bin/python -m pytest -q -p no:cacheprovider
+
 bench: install-test
 	$(BIN)/python benchmarks/bench_gradients.py
 	$(BIN)/python benchmarks/bench_throughput.py
@@ -40,4 +91,4 @@ bench: install-test
 	$(BIN)/python benchmarks/bench_cartpole_lapg.py
 
 clean:
-	rm -rf $(VENV) docs/_build .pytest_cache .ruff_cache
+	rm -rf $(VENV) .venv-latest .venv-lowest .venv-lock docs/_build .pytest_cache .ruff_cache
