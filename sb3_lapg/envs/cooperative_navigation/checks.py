@@ -60,10 +60,10 @@ MPE2_FIXED_OPTIONS: dict[str, tuple[Any, str]] = {
     "dynamic_rescaling": (True, "the renderer draws mpe2's default screen scaling only"),
     "benchmark_data": (False, "mpe2's benchmark infos are not produced"),
     "curriculum": (False, "the task is the paper's, with no curriculum stages"),
-    "terminate_on_success": (False, "episodes run to max_cycles (mpe2's default), never terminate"),
-    "num_agent_neighbors": (None, "agents observe every other agent (full observability, the paper's)"),
-    "num_landmark_neighbors": (None, "agents observe every landmark (full observability, the paper's)"),
-    "radius": (None, "agents observe every entity (full observability, the paper's)"),
+    "terminate_on_success": (False, "episodes run to max_cycles, mpe2's default, and never terminate"),
+    "num_agent_neighbors": (None, "agents observe every other agent: full observability, as in the paper"),
+    "num_landmark_neighbors": (None, "agents observe every landmark: full observability, as in the paper"),
+    "radius": (None, "agents observe every entity: full observability, as in the paper"),
     "knn_mode": ("compact", "no partial observability, so no masked slot layout"),
 }
 
