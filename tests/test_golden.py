@@ -1,0 +1,61 @@
+"""The algorithms do today exactly what they did when the golden traces were recorded (``tests/golden/traces.py``):
+θ, upload patterns, bytes, lagged gradients and rule state, bit for bit, for every rule variant in both settings,
+in ``train()`` and in the torchrun simulation, and for model files saved by an earlier release, loaded and trained
+on. A refactor that changes any number fails here."""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+import pytest
+import torch as th
+
+from tests.golden import traces as golden
+
+RECORDED = dict(np.load(golden.TRACES))
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)  # as recorded: reductions in the same order
+    warnings.filterwarnings("ignore", message=".*belong to an episode cut by the end of the rollout.*")
+    yield
+    th.set_num_threads(threads)
+
+
+def _same(name: str, trace: dict[str, np.ndarray]) -> None:
+    for key, value in trace.items():
+        expected = RECORDED[f"{name}/{key}"]
+        assert value.shape == expected.shape and value.dtype == expected.dtype, (name, key)
+        if not np.array_equal(value, expected):
+            diff = np.abs(value.astype(np.float64) - expected.astype(np.float64)).max()
+            pytest.fail(f"{name}: {key} differs from the golden trace (largest difference {diff:.3g})")
+
+
+def test_the_uploads_recorded_include_skips() -> None:
+    """The traces exercise the rule: some iterations skip uploads, where the rule can skip."""
+    for setting in golden.SETTINGS:
+        for name, algo, _ in golden.RULES:
+            uploads = RECORDED[f"train/{setting}/{name}/uploads"]
+            assert uploads.shape[0] == golden.ITERATIONS and uploads[0].all()
+            assert uploads.all() if algo == "distpg" else not uploads.all(), (setting, name)
+
+
+@pytest.mark.parametrize("setting", golden.SETTINGS)
+@pytest.mark.parametrize(("name", "algo", "kwargs"), golden.RULES, ids=[r[0] for r in golden.RULES])
+def test_train_matches_the_golden_trace(setting: str, name: str, algo: str, kwargs: dict) -> None:
+    _same(f"train/{setting}/{name}", golden.train_trace(algo, setting, kwargs))
+
+
+@pytest.mark.parametrize(("name", "algo", "hp"), golden.SIMULATIONS, ids=[s[0] for s in golden.SIMULATIONS])
+def test_torchrun_simulation_matches_the_golden_trace(name: str, algo: str, hp: list[str], tmp_path) -> None:
+    _same(name, golden.simulate_trace(algo, hp, str(tmp_path / name)))
+
+
+@pytest.mark.parametrize(("name", "algo", "setting", "kwargs"), golden.OLD_FILES, ids=[f[0] for f in golden.OLD_FILES])
+def test_an_old_model_file_loads_and_continues_as_recorded(name: str, algo: str, setting: str, kwargs: dict) -> None:
+    path = os.path.join(golden.FILES, f"{name}.zip")
+    _same(f"file/{name}", golden._run_trace(golden.continue_from_file(algo, setting, path)))
