@@ -42,6 +42,17 @@ from sb3_lapg.common.critics import critic_settings
 from sb3_lapg.distpg import DistPG
 from sb3_lapg.envs import COOPERATIVE_NAVIGATION_ID, cooperative_navigation_v0
 from sb3_lapg.lapg import LAPG
+from sb3_lapg.limits import (
+    MAX_CONFIG_BYTES,
+    MAX_HIDDEN_WEIGHTS,
+    MAX_HISTORY,
+    MAX_LAYER_WIDTH,
+    MAX_LAYERS,
+    MAX_N_STEPS,
+    MAX_N_TIMESTEPS,
+    MAX_ROLLOUT_ROWS,
+)
+from sb3_lapg.limits import MAX_LEARNERS as MAX_N_ENVS  # size caps (docs/configs.md), each defined once there
 from sb3_lapg.validation import check_bool, check_int, check_real, short
 
 ALGOS: dict[str, type[AggregatedPolicyGradient]] = {"lapg": LAPG, "distpg": DistPG}
@@ -78,25 +89,6 @@ RESERVED_ARGS = ("self", "policy", "env", "n_envs", "tensorboard_log", "policy_k
 #: ``gymnasium.make`` arguments that are valid ``env_kwargs`` for every env
 MAKE_KWARGS = ("max_episode_steps", "disable_env_checker", "render_mode", "autoreset", "apply_api_compatibility")
 _FLOAT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
-
-# Size caps: generous for real use, and far below what exhausts memory (documented in docs/configs.md).
-#: largest config file read, in bytes
-MAX_CONFIG_BYTES = 1 << 20
-#: most sub-envs (``n_envs``) of one VecEnv, and most learners of a distributed run
-MAX_N_ENVS = 4096
-#: most steps per sub-env and iteration (``n_steps``)
-MAX_N_STEPS = 1_000_000
-#: most rows of one iteration's rollout buffer, ``n_steps * n_envs``
-MAX_ROLLOUT_ROWS = 1 << 24
-#: largest training budget (``n_timesteps``)
-MAX_N_TIMESTEPS = 10**10
-#: widest hidden layer and deepest network of ``net_arch``
-MAX_LAYER_WIDTH = 65536
-MAX_LAYERS = 64
-#: most weights between consecutive hidden layers of one network of ``net_arch`` (about 400 MB as float32)
-MAX_HIDDEN_WEIGHTS = 10**8
-#: largest ``D`` (LAPG's history length) and ``stats_window_size``
-MAX_HISTORY = 1_000_000
 
 #: type of each known algorithm argument: ``int``, ``real``, ``bool``, ``str``, ``rate`` (a number or a schedule),
 #: ``real_or_none`` (``xi``) and ``real_or_batch`` (``sigma2``); ranges are checked by the constructors

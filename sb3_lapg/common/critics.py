@@ -16,7 +16,10 @@ from gymnasium import spaces
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim, get_obs_shape, preprocess_obs
 from torch import nn
 
+from sb3_lapg.common.estimators import episode_ids, loss_to_go, steps_in_episode
+from sb3_lapg.common.layout import LearnerLayout
 from sb3_lapg.common.stacked import StackedMLP
+from sb3_lapg.limits import MAX_N_STEPS
 from sb3_lapg.validation import check_int, check_real, short
 
 CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "n_epochs": 10, "time_feature": True,
@@ -41,7 +44,7 @@ def critic_settings(critic_kwargs: dict[str, Any] | None) -> dict[str, Any]:
                                            low_open=True)
     settings["n_epochs"] = check_int("critic_kwargs['n_epochs']", settings["n_epochs"], 1, 10_000)
     if "horizon" in settings:
-        settings["horizon"] = check_int("critic_kwargs['horizon']", settings["horizon"], 1, 10_000_000)
+        settings["horizon"] = check_int("critic_kwargs['horizon']", settings["horizon"], 1, MAX_N_STEPS)
     for key in ("time_feature", "time_left", "loss_feature", "leave_one_out"):
         if not isinstance(settings[key], (bool, np.bool_)):
             raise ValueError(f"critic_kwargs['{key}']={short(settings[key])} is invalid: True or False")
@@ -250,3 +253,37 @@ class LocalCritics(nn.Module):
                 # one count per stacked tensor: with several members, every member shares it (they fit together)
                 state["step"] = th.tensor(float(vector[3 * n + i]), dtype=state["step"].dtype)
             self.scale[member] = vector[-1].to(self.scale.device, self.scale.dtype)
+
+
+# ------------------------------------------------------------------------------------ the critics on a rollout
+def by_learner(array: Any, layout: LearnerLayout, device: th.device | str) -> Any:
+    """``(n_steps, n_envs, ...)`` buffer arrays → ``(rows, M, ...)`` with learner m on axis 1 (multi-agent: every
+    copy's agent m)."""
+
+    def one(a: np.ndarray) -> th.Tensor:
+        a = np.asarray(a)
+        if layout.setting == "multi_agent":
+            a = a.reshape(-1, layout.n_agents, *a.shape[2:])
+        return th.as_tensor(a, device=device)
+
+    return {k: one(v) for k, v in array.items()} if isinstance(array, dict) else one(array)
+
+
+def critic_inputs(buffer: Any, layout: LearnerLayout, device: th.device | str) -> tuple[Any, th.Tensor, th.Tensor]:
+    """The critics' inputs from a rollout buffer, by learner: observations, every step's position in its episode,
+    and the loss received on the step into it (0 at an episode's start)."""
+    starts = np.asarray(buffer.episode_starts, dtype=bool)
+    last_loss = np.zeros_like(buffer.rewards)
+    last_loss[1:] = np.where(starts[1:], 0.0, -buffer.rewards[:-1])
+    return (by_learner(buffer.observations, layout, device),
+            by_learner(steps_in_episode(buffer.episode_starts), layout, device), by_learner(last_loss, layout, device))
+
+
+def fit_on_rollout(critics: LocalCritics, buffer: Any, last_dones: np.ndarray, gamma: float, layout: LearnerLayout,
+                   device: th.device | str, inputs: tuple[Any, th.Tensor, th.Tensor]) -> float:
+    """Each V_m regresses learner m's own discounted loss-to-go on its own kept steps; the mean squared error."""
+    ids, _ = episode_ids(buffer.episode_starts, last_dones)
+    targets = loss_to_go(-buffer.rewards, ids, gamma)
+    obs, steps, last_loss = inputs
+    return critics.fit(obs, by_learner(targets, layout, device).cpu().numpy(),
+                       by_learner(ids >= 0, layout, device).cpu().numpy(), steps, last_loss)

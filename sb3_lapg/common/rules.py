@@ -1,19 +1,34 @@
-"""Communication rules: which learners upload their gradient innovation at an iteration.
+"""Communication rules: which learners upload their gradient innovation at an iteration, and what they upload.
 
-A rule sees only what a learner knows locally (its fresh gradient ∇̂_m, its last upload ∇̂_m(θ̂_m), its variance
-estimate σ²_m) and what the controller broadcasts with θ^k (the stepsize α and the rule's state, e.g. the recent
-parameter movement). So the same :meth:`CommunicationRule.decide` runs for all M learners at once in
-``train()`` and for one learner's row in its own process (:mod:`sb3_lapg.torchrun`).
+A rule is the whole of a communication scheme, so that no other code asks which scheme runs:
+
+- its hyper-parameters (:attr:`CommunicationRule.HYPERPARAMETERS`), which the algorithm exposes as attributes
+  (``model.xi`` reads and writes ``model.rule.xi``), validated in one place (:meth:`CommunicationRule.configure`);
+- what the learners must compute for it: σ²_m (:attr:`~CommunicationRule.per_episode_gradients`,
+  :meth:`~CommunicationRule.variance`) and the importance-weighted gradient at θ̂_m
+  (:meth:`~CommunicationRule.needs_anchor_gradient`, :attr:`~CommunicationRule.is_clip`);
+- the learners' side of an iteration (:meth:`~CommunicationRule.learner_decision`): the candidate upload u_m (the
+  fresh gradient, or the mean of a learner's window, :class:`UploadWindow`), the test, and δ∇_m = u_m − ∇̂_m(θ̂_m);
+- the controller's memory (:meth:`~CommunicationRule.observe_round`: the movement term, the staleness clocks),
+  broadcast with θ^k as plain numbers (:meth:`~CommunicationRule.state_vector`), and the learners' own local state
+  (:meth:`~CommunicationRule.local_state`), which never leaves a learner but for a checkpoint.
+
+A rule sees only what a learner knows locally (its gradients, its last upload, σ²_m) and what the controller
+broadcasts with θ^k (α and the rule's state). So the same object runs for all M learners at once in ``train()`` and
+for one learner's row in its own process (:mod:`sb3_lapg.torchrun`). A new rule is a subclass (docs/api.md).
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
 
+from sb3_lapg.limits import MAX_HISTORY
 from sb3_lapg.validation import check_choice, check_int, check_real, short
 
 #: the movement term of eq. (15): the optimizer's θ differences, or the plain gradient steps α∇̂
@@ -24,6 +39,8 @@ INNOVATIONS = ("stale", "same_sample")
 #: what a learner uploads relative to: its fresh gradient ∇̂_m(θ^k) (the paper's), or the mean of its fresh gradients
 #: over the iterations since its last upload (every sample it drew then counts, not only the last batch's)
 UPLOADS = ("fresh", "window_mean")
+#: the largest window count a learner's local state may hold (a float64 counts integers exactly up to 2**53)
+MAX_WINDOW_COUNT = 2.0**53
 
 
 @dataclass
@@ -42,15 +59,204 @@ class Decision:
     forced: np.ndarray | None = None
 
 
+def innovation_sq(tested: th.Tensor, compared: th.Tensor) -> np.ndarray:
+    """``(K,)`` ‖tested_m − compared_m‖² in float64, the left-hand side of every rule's test."""
+    return ((tested - compared) ** 2).sum(dim=1).double().cpu().numpy()
+
+
+class UploadWindow:
+    """Each learner's gradients since its last upload: the running sum Σ_j ∇̂_m(θ^j) (float64) and the count s.
+
+    Learner-local state (``upload="window_mean"``): ``train()`` holds all M rows, a torchrun learner its own row.
+
+    :param rows: the learners whose windows this holds.
+    :param n_params: P.
+    :param fill: the initial value; NaN marks "not restored yet" when a trained model's file is read.
+    """
+
+    def __init__(self, rows: int, n_params: int, device: th.device | str = "cpu", fill: float = 0.0) -> None:
+        self.sum = th.full((rows, n_params), fill, dtype=th.float64, device=device)
+        self.count = th.full((rows,), fill, dtype=th.float64, device=device)
+
+    def add(self, fresh: th.Tensor) -> th.Tensor:
+        """Add this iteration's ``(rows, P)`` gradients; the window means u_m, in ``fresh``'s dtype."""
+        self.sum += fresh.to(self.sum.dtype)
+        self.count += 1.0
+        return (self.sum / self.count[:, None]).to(fresh.dtype)
+
+    def clear(self, uploaded: np.ndarray) -> None:
+        """Empty the windows of the learners that uploaded."""
+        mask = th.as_tensor(np.asarray(uploaded, dtype=bool), device=self.sum.device)
+        self.sum[mask] = 0.0
+        self.count[mask] = 0.0
+
+    def snapshot(self) -> tuple[th.Tensor, th.Tensor]:
+        return self.sum.clone(), self.count.clone()
+
+    def restore(self, snapshot: tuple[th.Tensor, th.Tensor]) -> None:
+        self.sum, self.count = snapshot
+
+    def vector(self, row: int) -> th.Tensor:
+        """Row ``row`` as float64 ``(P + 1,)``: the sum, then the count."""
+        return th.cat([self.sum[row].detach().cpu().double(), self.count[row].detach().cpu().double().reshape(1)])
+
+    @staticmethod
+    def check_vector(vector: th.Tensor) -> None:
+        """Raise ``ValueError`` unless ``vector`` (finite, checked by the caller) can be one row's window."""
+        count = float(vector[-1])
+        if count != round(count) or not 0 <= count <= MAX_WINDOW_COUNT:
+            raise ValueError(f"the learner's window count {count} is not an integer in [0, 2**53]")
+        if count == 0 and bool((vector[:-1] != 0).any()):
+            raise ValueError("the learner's window is empty (count 0) but its sum is not zero")
+
+    def load_vector(self, vector: th.Tensor, row: int) -> None:
+        self.sum[row] = vector[:-1].to(self.sum.device, self.sum.dtype)
+        self.count[row] = vector[-1].to(self.count.device, self.count.dtype)
+
+    def check_loaded(self, where: str) -> None:
+        """After a file was read: ``ValueError`` naming ``where`` if the window is missing or invalid."""
+        if th.isnan(self.count).any():
+            raise ValueError(f"{where} has trained with upload='window_mean' but lacks the learners' gradient "
+                             "windows (pytorch_variables.pth); it cannot be resumed")
+        counts = self.count
+        if not (bool(th.isfinite(self.sum).all()) and bool(th.isfinite(counts).all())
+                and bool(((counts >= 0) & (counts == counts.round())).all())):
+            raise ValueError(f"{where} holds invalid gradient windows (a non-finite sum, or a count that is not an "
+                             "integer >= 0); it cannot be loaded")
+
+
 class CommunicationRule(ABC):
-    """Decides, at one iteration, which learners upload.
+    """Decides, at one iteration, which learners upload, and what.
+
+    The defaults are those of plain distributed PG: the fresh gradient is the candidate, compared with the last
+    upload, no σ²_m, no anchor gradient, no local state. Subclasses override what their scheme changes.
 
     :param n_learners: M, the number of learners of the whole run (the threshold may depend on it).
     """
 
+    #: the rule's hyper-parameters: settable attributes of the rule, exposed by the algorithm under the same names,
+    #: saved with a model as plain values (what ``custom_objects`` can replace)
+    HYPERPARAMETERS: ClassVar[tuple[str, ...]] = ()
+    #: the truncation c of the importance weights of the anchor gradient (``None``: none)
+    is_clip: float | None = None
+
     def __init__(self, n_learners: int) -> None:
         self.n_learners = check_int("n_learners", n_learners, minimum=1)
+        self.window: UploadWindow | None = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        # the windows travel as tensors in the model's pytorch_variables.pth, never in the pickled rule
+        return {k: v for k, v in self.__dict__.items() if k not in ("window", "_attached")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.window = None
+
+    # ------------------------------------------------------------------------------------- hyper-parameters
+    def hyperparameters(self) -> dict[str, Any]:
+        """The rule's hyper-parameters by name, as plain values (what a model file holds)."""
+        return {name: getattr(self, name) for name in self.HYPERPARAMETERS}
+
+    def configure(self, trained: bool = False, **changes: Any) -> None:
+        """Set hyper-parameters, all validated together before any is set (``ValueError`` naming the argument).
+
+        :param trained: the rule has made decisions (its memory and windows depend on the current values);
+            changes that would invalidate them are refused.
+        """
+        unknown = set(changes) - set(self.HYPERPARAMETERS)
+        if unknown:
+            raise ValueError(f"{type(self).__name__} has no hyper-parameter {short(sorted(unknown))}; it has "
+                             f"{list(self.HYPERPARAMETERS) or 'none'}")
+        values = self.validate({**self.hyperparameters(), **changes})
+        if trained:
+            self._refuse_changes_after_training({k: v for k, v in values.items() if v != getattr(self, k)})
+        for name, value in values.items():
+            setattr(self, name, value)
+        self._configured()
+
+    @classmethod
+    def validate(cls, values: dict[str, Any]) -> dict[str, Any]:
+        """Hyper-parameters checked and normalised (``ValueError`` naming the first bad one)."""
+        return dict(values)
+
+    def _refuse_changes_after_training(self, changed: dict[str, Any]) -> None:
+        """Raise ``ValueError`` for a change that a trained rule cannot take (any, by default: none)."""
+        return None
+
+    def _configured(self) -> None:
+        """Called after the hyper-parameters changed (resize state, open or drop the window)."""
+        return None
+
+    # --------------------------------------------------------------------------- what the learners compute
+    @property
+    def per_episode_gradients(self) -> bool:
+        """Whether the learners must compute every episode's gradient (for the on-the-fly σ²_m)."""
+        return False
+
+    def variance(self, estimated: np.ndarray) -> np.ndarray:
+        """σ²_m as the rule uses it, given the learners' on-the-fly estimate (zeros without per-episode gradients)."""
+        return estimated
+
+    @property
+    def uses_anchor(self) -> bool:
+        """Whether the test uses θ̂_m, the parameters of a learner's last upload (a resync then also sends it)."""
+        return False
+
+    def needs_anchor_gradient(self, first_iteration: bool) -> bool:
+        """Whether the learners must compute ∇̂_m^IS(θ̂_m) this iteration (never at k = 1: everyone uploads)."""
+        return self.uses_anchor and not first_iteration
+
+    # ----------------------------------------------------------------------- the learners' side of k
+    def attach(self, n_params: int, rows: int, device: th.device | str = "cpu", fill: float = 0.0) -> None:
+        """Make the learners' local state for ``rows`` learners of ``n_params`` parameters (``fill``: see
+        :class:`UploadWindow`)."""
+        self._attached = (int(n_params), int(rows), device)
+        self.window = UploadWindow(rows, n_params, device, fill) if self.keeps_window else None
+
+    @property
+    def keeps_window(self) -> bool:
+        """Whether a learner keeps the window of its gradients since its last upload."""
+        return False
+
+    def candidate(self, fresh: th.Tensor) -> th.Tensor:
+        """u_m, what each row's learner would upload (relative to ∇̂_m(θ̂_m)): its fresh gradient, or its window's
+        mean (this iteration's gradient added to the window)."""
+        return fresh if self.window is None else self.window.add(fresh)
+
+    def learner_decision(self, fresh: th.Tensor, reference: th.Tensor | None, lagged: th.Tensor,
+                         learning_rate: float, sigma2: np.ndarray, first_iteration: bool,
+                         learners: np.ndarray | list[int] | None = None) -> tuple[Decision, th.Tensor]:
+        """The learners' side of the communication at iteration k, for the rows given.
+
+        The test is on ‖u_m − ∇̂_m(θ̂_m)‖², or on ‖∇̂_m(θ^k) − ∇̂_m^IS(θ̂_m)‖² when ``reference`` (the anchor
+        gradient) was computed. What is uploaded is δ∇_m^k = u_m − ∇̂_m(θ̂_m) either way, so the controller's
+        aggregate does not depend on the test. The windows of the learners that upload are emptied.
+
+        :param fresh: ``(K, P)`` ∇̂_m(θ^k).
+        :param reference: ``(K, P)`` ∇̂_m^IS(θ̂_m), or ``None``.
+        :param lagged: ``(K, P)`` ∇̂_m(θ̂_m), the last upload of each learner (the controller's copy).
+        :param learning_rate: α^k, as broadcast.
+        :param sigma2: ``(K,)`` σ²_m as the rule uses it.
+        :param first_iteration: k = 1 (every learner uploads).
+        :param learners: which learners the K rows are (default: all M, in order).
+        :return: the decision and ``(K, P)`` δ∇_m^k (rows of silent learners are not sent).
+        """
+        candidate = self.candidate(fresh)
+        tested, compared = (fresh, reference) if reference is not None else (candidate, lagged)
+        decision = self.decide(tested, compared, learning_rate, sigma2, first_iteration, learners)
+        if self.window is not None:
+            self.window.clear(decision.uploaded)
+        return decision, candidate - lagged.to(candidate.device, candidate.dtype)
+
+    def snapshot(self) -> Any:
+        """The learners' local state, to :meth:`restore` when an iteration is undone (a non-finite step)."""
+        return None if self.window is None else self.window.snapshot()
+
+    def restore(self, snapshot: Any) -> None:
+        if self.window is not None and snapshot is not None:
+            self.window.restore(snapshot)
+
+    # ----------------------------------------------------------------------------------------------- the test
     @abstractmethod
     def threshold(self, learning_rate: float, sigma2: np.ndarray) -> np.ndarray:
         """Right-hand side of the upload test per learner: learner m uploads iff ‖δ∇_m‖² ≥ it."""
@@ -66,29 +272,28 @@ class CommunicationRule(ABC):
     ) -> Decision:
         """The upload decision of the learners whose rows are given.
 
-        :param fresh: ``(K, P)`` ∇̂_m(θ^k) of K learners.
-        :param lagged: ``(K, P)`` the point each fresh gradient is compared with: their last uploads ∇̂_m(θ̂_m^{k−1})
-            (eq. (15)) or, for the same-sample innovation, ∇̂_m^IS(θ̂_m) of the current batch. It is not what is
-            uploaded: that stays ∇̂_m(θ^k) − ∇̂_m(θ̂_m), so the controller's aggregate is the same.
+        :param fresh: ``(K, P)`` the tested vectors (∇̂_m(θ^k), or the window means u_m).
+        :param lagged: ``(K, P)`` the point each is compared with: their last uploads ∇̂_m(θ̂_m^{k−1}) (eq. (15)) or,
+            for the same-sample innovation, ∇̂_m^IS(θ̂_m) of the current batch.
         :param learning_rate: α^k, as broadcast by the controller.
         :param sigma2: ``(K,)`` σ²_m as the rule uses it.
         :param first_iteration: k = 1 of Algorithm 2, where every learner uploads.
         :param learners: which learners the K rows are (default: all M, in order); a learner process passes its own.
         """
-        innovation_sq = ((fresh - lagged) ** 2).sum(dim=1).double().cpu().numpy()
+        lhs = innovation_sq(fresh, lagged)
         threshold = np.asarray(self.threshold(learning_rate, np.asarray(sigma2, dtype=np.float64)), np.float64)
-        threshold = np.broadcast_to(threshold, innovation_sq.shape).copy()
+        threshold = np.broadcast_to(threshold, lhs.shape).copy()
         if first_iteration:
-            return Decision(np.ones(len(innovation_sq), dtype=bool), innovation_sq, threshold,
-                            np.zeros(len(innovation_sq), dtype=bool))
-        passed = innovation_sq >= threshold
+            return Decision(np.ones(len(lhs), dtype=bool), lhs, threshold, np.zeros(len(lhs), dtype=bool))
+        passed = lhs >= threshold
         forced = self.forced(np.arange(self.n_learners) if learners is None else np.asarray(learners)) & ~passed
-        return Decision(passed | forced, innovation_sq, threshold, forced)
+        return Decision(passed | forced, lhs, threshold, forced)
 
     def forced(self, learners: np.ndarray) -> np.ndarray:
         """Which of ``learners`` must upload whatever their innovation (none, unless the rule bounds staleness)."""
         return np.zeros(len(learners), dtype=bool)
 
+    # ------------------------------------------------------------------------------------ the controller's side
     def observe_round(self, uploaded: np.ndarray, step_sq_norm: float, direction_sq_norm: float) -> None:
         """Record an iteration's outcome at the controller (rules with memory override this).
 
@@ -98,8 +303,9 @@ class CommunicationRule(ABC):
         """
         return None
 
+    # ---------------------------------------------------------------------------------------------------- state
     def state_dict(self) -> dict[str, np.ndarray]:
-        """The rule's state as float64 arrays: saved with the model and broadcast to the learners with θ^k."""
+        """The rule's broadcast state as float64 arrays: saved with the model and sent to the learners with θ^k."""
         return {}
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
@@ -138,6 +344,35 @@ class CommunicationRule(ABC):
     def state_size(self) -> int:
         return sum(v.size for v in self.state_dict().values())
 
+    # ------------------------------------------------------------------------------ the learners' local state
+    @property
+    def local_state_size(self) -> int:
+        """Length of one learner's :meth:`local_state` (its window: P + 1; 0 without one)."""
+        return 0 if self.window is None else self.window.sum.shape[1] + 1
+
+    def local_state(self, row: int) -> th.Tensor:
+        """Learner ``row``'s local state, float64 on the CPU (a copy)."""
+        return th.zeros(0, dtype=th.float64) if self.window is None else self.window.vector(row)
+
+    def check_local_state(self, vector: th.Tensor) -> None:
+        """Raise ``ValueError`` unless the (finite, correctly sized) ``vector`` can be one learner's local state."""
+        if self.window is not None:
+            UploadWindow.check_vector(vector)
+
+    def load_local_state(self, vector: th.Tensor, row: int) -> None:
+        if self.window is not None:
+            self.window.load_vector(vector, row)
+
+    def check_loaded(self, where: str) -> None:
+        """After a trained model's file was read: ``ValueError`` naming ``where`` if local state is missing."""
+        if self.window is not None:
+            self.window.check_loaded(where)
+
+    def load_memory_from(self, saved: CommunicationRule) -> None:
+        """Take over the broadcast state of ``saved`` (the same rule as read from a file, maybe from an older
+        release; this rule has the file's hyper-parameters)."""
+        self.load_state_dict(saved.state_dict())
+
 
 class AlwaysUpload(CommunicationRule):
     """Plain distributed PG (Algorithm 1): every learner uploads at every iteration."""
@@ -147,34 +382,93 @@ class AlwaysUpload(CommunicationRule):
 
 
 class LAPGCondition(CommunicationRule):
-    """The LAPG condition, eq. (15) of the paper:
+    """The LAPG condition, eq. (15) of the paper, and its variants:
 
         ‖δ∇_m^k‖² ≥ ξ / (α² M²) Σ_{d=1..D} ‖θ^{k+1−d} − θ^{k−d}‖² + c_σ σ²_m,
 
-    with two documented options beyond the paper: the movement term on the plain gradient steps ‖α ∇̂^{k−d}‖²
-    instead of the optimizer's θ differences (which include heavy-ball momentum, while the derivation assumes
-    Δθ = −α∇̂), and a bound on staleness, the clock rule of LAQ/LASG: a learner silent for D̄ iterations uploads.
+    with documented options beyond the paper: the movement term on the plain gradient steps ‖α ∇̂^{k−d}‖² instead of
+    the optimizer's θ differences (which include heavy-ball momentum, while the derivation assumes Δθ = −α∇̂); a
+    bound on staleness, the clock rule of LAQ/LASG (a learner silent for D̄ iterations uploads); the same-sample
+    test against ∇̂_m^IS(θ̂_m); and the window-mean upload. See :class:`~sb3_lapg.LAPG` for every argument.
 
     :param n_learners: M.
     :param D: number of recent parameter differences in the sum.
-    :param xi: ξ, the weight of the parameter-movement term.
+    :param xi: ξ, the weight of the parameter-movement term (``None``: 1/D).
     :param sigma2_coef: c_σ, the weight of the variance term (6 in the paper).
     :param movement: ``"step"`` (‖θ^{k+1−d} − θ^{k−d}‖², the paper's) or ``"gradient"`` (‖α ∇̂^{k−d}‖²).
     :param max_staleness: D̄, or ``None`` (no bound, the paper's rule).
+    :param sigma2: σ²_m: a number ≥ 0 for every learner, or ``"batch"`` (on-the-fly per-episode estimate).
+    :param innovation: ``"stale"`` (eq. (15)) or ``"same_sample"``.
+    :param is_clip: with ``"same_sample"``: the truncation c ≥ 1 of the importance ratios (``None``: none).
+    :param upload: ``"fresh"`` (the paper's) or ``"window_mean"``.
     """
 
-    def __init__(self, n_learners: int, D: int, xi: float, sigma2_coef: float, movement: str = "step",
-                 max_staleness: int | None = None) -> None:
+    HYPERPARAMETERS = ("D", "xi", "sigma2", "sigma2_coef", "movement", "max_staleness", "innovation", "is_clip",
+                       "upload")
+
+    def __init__(self, n_learners: int, D: int, xi: float | None, sigma2_coef: float, movement: str = "step",
+                 max_staleness: int | None = None, sigma2: float | str = 0.0, innovation: str = "stale",
+                 is_clip: float | None = None, upload: str = "fresh") -> None:
         super().__init__(n_learners)
-        self.D = check_int("D", D, minimum=1)
-        self.xi = check_real("xi", xi, low=0.0)
-        self.sigma2_coef = check_real("sigma2_coef", sigma2_coef, low=0.0)
-        self.movement = check_choice("movement", movement, MOVEMENTS)
-        self.max_staleness = None if max_staleness is None else check_int("max_staleness", max_staleness, 1)
+        values = self.validate(dict(D=D, xi=xi, sigma2=sigma2, sigma2_coef=sigma2_coef, movement=movement,
+                                    max_staleness=max_staleness, innovation=innovation, is_clip=is_clip,
+                                    upload=upload))
+        for name, value in values.items():
+            setattr(self, name, value)
         # the movement term's D recent entries, newest first; zeros before the first update (θ^{1−d} := θ^1)
         self.step_history = np.zeros(self.D, dtype=np.float64)
         # iterations since each learner's last upload (counted by the controller, broadcast with θ^k)
         self.staleness = np.zeros(self.n_learners, dtype=np.float64)
+
+    @classmethod
+    def validate(cls, values: dict[str, Any]) -> dict[str, Any]:
+        out = dict(values)
+        out["D"] = check_int("D", values["D"], minimum=1, maximum=MAX_HISTORY)
+        xi = values["xi"]
+        out["xi"] = 1.0 / out["D"] if xi is None else check_real("xi", xi, low=0.0)
+        out["sigma2"] = check_sigma2(values["sigma2"])
+        out["sigma2_coef"] = check_real("sigma2_coef", values["sigma2_coef"], low=0.0)
+        out["movement"] = check_choice("movement", values["movement"], MOVEMENTS)
+        staleness = values["max_staleness"]
+        out["max_staleness"] = None if staleness is None else check_int("max_staleness", staleness, 1)
+        out["innovation"], out["is_clip"] = check_innovation(values["innovation"], values["is_clip"])
+        out["upload"] = check_choice("upload", values["upload"], UPLOADS)
+        return out
+
+    def _refuse_changes_after_training(self, changed: dict[str, Any]) -> None:
+        for name, why in (("D", f"the movement history holds D={self.D} entries"),
+                          ("upload", f"the learners' windows were kept for upload={self.upload!r}")):
+            if name in changed:
+                raise ValueError(f"{name}={short(changed[name])} cannot be set on a trained model: {why}; keep "
+                                 f"{name}={getattr(self, name)!r} (or start a new model)")
+
+    def _configured(self) -> None:
+        if len(self.step_history) != self.D:  # before training only: the history is all zeros
+            self.step_history = np.zeros(self.D, dtype=np.float64)
+        attached = getattr(self, "_attached", None)
+        if attached is not None and self.keeps_window != (self.window is not None):
+            self.attach(*attached)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:  # rules pickled before an option existed: the paper's
+        super().__setstate__(state)
+        for name, default in LEGACY_DEFAULTS.items():
+            self.__dict__.setdefault(name, default)
+        self.__dict__.setdefault("staleness", np.zeros(self.n_learners, dtype=np.float64))
+
+    @property
+    def per_episode_gradients(self) -> bool:
+        return self.sigma2 == "batch"
+
+    def variance(self, estimated: np.ndarray) -> np.ndarray:
+        return estimated if self.sigma2 == "batch" else np.full(len(estimated), float(self.sigma2))
+
+    @property
+    def uses_anchor(self) -> bool:
+        return self.innovation == "same_sample"
+
+    @property
+    def keeps_window(self) -> bool:
+        return self.upload == "window_mean"
 
     def threshold(self, learning_rate: float, sigma2: np.ndarray) -> np.ndarray:
         moved = float(self.step_history.sum())
@@ -183,12 +477,6 @@ class LAPGCondition(CommunicationRule):
         else:  # α = 0 (the end of a linear schedule): θ cannot move, so an upload would change nothing
             movement = np.inf if moved > 0 else 0.0
         return movement + self.sigma2_coef * np.asarray(sigma2, dtype=np.float64)
-
-    def __setstate__(self, state: dict) -> None:  # rules pickled before the options existed
-        self.__dict__.update(state)
-        self.__dict__.setdefault("movement", "step")
-        self.__dict__.setdefault("max_staleness", None)
-        self.__dict__.setdefault("staleness", np.zeros(self.n_learners, dtype=np.float64))
 
     def forced(self, learners: np.ndarray) -> np.ndarray:
         if self.max_staleness is None:
@@ -206,36 +494,46 @@ class LAPGCondition(CommunicationRule):
             state["staleness"] = self.staleness.copy()
         return state
 
+    def load_memory_from(self, saved: CommunicationRule) -> None:
+        # the clocks are kept whether or not a bound uses them: take them over too
+        history = np.asarray(getattr(saved, "step_history", self.step_history), dtype=np.float64)
+        if history.shape != (self.D,) and not history.any():  # an untrained rule: a new D is fine
+            history = self.step_history
+        if history.shape != (self.D,):
+            raise ValueError(f"D={self.D} cannot be set on a trained model: the file's movement history holds "
+                             f"D={history.shape[0]} entries; keep D={history.shape[0]}")
+        self.load_state_dict({"step_history": history,
+                              "staleness": np.asarray(getattr(saved, "staleness", self.staleness), np.float64)})
+        self.staleness = np.asarray(getattr(saved, "staleness", self.staleness), dtype=np.float64).copy()
 
-def validate_rule_args(D: int, xi: float | None, sigma2: float | str, sigma2_coef: float) -> None:
-    """Raise ``ValueError`` naming the argument for LAPG condition hyper-parameters out of range."""
-    check_int("D", D, minimum=1)
-    if xi is not None:
-        check_real("xi", xi, low=0.0)
+
+#: hyper-parameters of files written before an option existed: the value that reproduces how they were trained
+#: (the paper's rule), as opposed to today's constructor defaults
+LEGACY_DEFAULTS: dict[str, Any] = {"movement": "step", "max_staleness": None, "innovation": "stale",
+                                   "is_clip": None, "upload": "fresh", "sigma2": 0.0}
+
+
+def check_sigma2(sigma2: Any) -> float | str:
+    """σ²: ``"batch"`` or a finite number ≥ 0."""
+    message = f"sigma2={short(sigma2)} is invalid: it must be 'batch' or a finite number >= 0"
     if isinstance(sigma2, str):
         if sigma2 != "batch":
-            raise ValueError(f"sigma2={short(sigma2)} is invalid: it must be 'batch' or a finite number >= 0")
-    else:
-        try:
-            check_real("sigma2", sigma2, low=0.0)
-        except ValueError:
-            raise ValueError(f"sigma2={short(sigma2)} is invalid: it must be 'batch' or a finite number >= 0") from None
-    check_real("sigma2_coef", sigma2_coef, low=0.0)
+            raise ValueError(message)
+        return sigma2
+    try:
+        return check_real("sigma2", sigma2, low=0.0)
+    except ValueError:
+        raise ValueError(message) from None
 
 
-def validate_upload(upload: str) -> str:
-    """``upload`` checked: one of :data:`UPLOADS`."""
-    return check_choice("upload", upload, UPLOADS)
-
-
-def validate_innovation(innovation: str, is_clip: float | None) -> tuple[str, float | None]:
+def check_innovation(innovation: Any, is_clip: Any) -> tuple[str, float | None]:
     """``(innovation, is_clip)`` checked: ``innovation`` one of :data:`INNOVATIONS`; ``is_clip`` ``None`` or a
     number ≥ 1 (``inf``: no truncation), and only with ``innovation="same_sample"``."""
     check_choice("innovation", innovation, INNOVATIONS)
     if is_clip is None:
         return innovation, None
     if isinstance(is_clip, (bool, np.bool_)) or not isinstance(is_clip, (int, float, np.integer, np.floating)) or (
-            np.isnan(is_clip) or is_clip < 1):
+            math.isnan(is_clip) or is_clip < 1):
         raise ValueError(f"is_clip={short(is_clip)} is invalid: it must be None or a number >= 1 (inf: no "
                          "truncation), the bound c of the importance ratios min(ρ, c)")
     if innovation != "same_sample":

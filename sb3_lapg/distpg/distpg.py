@@ -44,5 +44,4 @@ class DistPG(AggregatedPolicyGradient):
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
-    def make_rule(self, n_learners: int | None = None) -> AlwaysUpload:
-        return AlwaysUpload(n_learners or self.n_learners)
+    rule_class = AlwaysUpload

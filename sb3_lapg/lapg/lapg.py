@@ -4,21 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from sb3_lapg.common.base_class import AggregatedPolicyGradient
+from sb3_lapg.common.base_class import AggregatedPolicyGradient, rule_hyperparameter
 from sb3_lapg.common.estimators import Estimator
-from sb3_lapg.common.rules import (
-    MOVEMENTS,
-    LAPGCondition,
-    validate_innovation,
-    validate_rule_args,
-    validate_upload,
-)
-from sb3_lapg.validation import check_choice, check_int
+from sb3_lapg.common.rules import LAPGCondition
 
 
 class LAPG(AggregatedPolicyGradient):
@@ -131,6 +123,18 @@ class LAPG(AggregatedPolicyGradient):
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
+    rule_class = LAPGCondition
+    # the rule's hyper-parameters, one source of truth: reading or setting model.xi reads or sets model.rule.xi
+    D = rule_hyperparameter("D", "D, the number of past parameter differences in the LAPG condition.")
+    xi = rule_hyperparameter("xi", "ξ, the weight of the parameter-movement term (1/D when constructed with None).")
+    sigma2 = rule_hyperparameter("sigma2", "σ²_m: a number, or ``\"batch\"`` (on-the-fly estimate).")
+    sigma2_coef = rule_hyperparameter("sigma2_coef", "c_σ, the coefficient of σ²_m.")
+    movement = rule_hyperparameter("movement", "The movement term of eq. (15): ``\"gradient\"`` or ``\"step\"``.")
+    max_staleness = rule_hyperparameter("max_staleness", "D̄, the bound on staleness (``None``: none).")
+    innovation = rule_hyperparameter("innovation", "``\"same_sample\"`` or ``\"stale\"`` (eq. (15)'s).")
+    is_clip = rule_hyperparameter("is_clip", "The truncation c of the importance ratios (``None``: none).")
+    upload = rule_hyperparameter("upload", "``\"window_mean\"`` or ``\"fresh\"`` (the paper's).")
+
     def __init__(
         self,
         policy: str | type[BasePolicy],
@@ -161,15 +165,6 @@ class LAPG(AggregatedPolicyGradient):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        validate_rule_args(D, xi, sigma2, sigma2_coef)
-        self.D = D
-        self.xi = 1.0 / D if xi is None else float(xi)
-        self.sigma2 = sigma2
-        self.sigma2_coef = sigma2_coef
-        self.movement = check_choice("movement", movement, MOVEMENTS)
-        self.max_staleness = None if max_staleness is None else check_int("max_staleness", max_staleness, 1)
-        self.innovation, self.is_clip = validate_innovation(innovation, is_clip)
-        self.upload = validate_upload(upload)
         super().__init__(
             policy,
             env,
@@ -189,15 +184,6 @@ class LAPG(AggregatedPolicyGradient):
             seed=seed,
             device=device,
             _init_setup_model=_init_setup_model,
+            rule_kwargs=dict(D=D, xi=xi, sigma2=sigma2, sigma2_coef=sigma2_coef, movement=movement,
+                             max_staleness=max_staleness, innovation=innovation, is_clip=is_clip, upload=upload),
         )
-
-    @property
-    def per_episode_gradients(self) -> bool:
-        return self.sigma2 == "batch"
-
-    def make_rule(self, n_learners: int | None = None) -> LAPGCondition:
-        return LAPGCondition(n_learners or self.n_learners, D=self.D, xi=self.xi, sigma2_coef=self.sigma2_coef,
-                             movement=self.movement, max_staleness=self.max_staleness)
-
-    def rule_variance(self, estimated: np.ndarray) -> np.ndarray:
-        return estimated if self.sigma2 == "batch" else np.full(len(estimated), float(self.sigma2))

@@ -131,7 +131,7 @@ class Controller:
     @property
     def same_sample(self) -> bool:
         """Whether the rule uses the same-sample innovation: a resync then also sends θ̂_m (an ANCHOR message)."""
-        return self.model.innovation == "same_sample"
+        return self.model.rule.uses_anchor
 
     def anchor(self, learner: int) -> th.Tensor:
         """θ̂_m of learner m, the θ^k of its last applied upload (sent on a resync with the same-sample innovation)."""

@@ -65,8 +65,10 @@ class LearnerStep:
         self.env = make_learner_env(config, learner)
         self.model = build_model(config, self.env)  # one learner: its own env
         self.model.set_logger(Logger(folder=None, output_formats=[]))
-        # eq. (15)'s right-hand side depends on the run's M, not on this model's one learner
-        self.rule = self.model.make_rule(config.n_learners)
+        # eq. (15)'s right-hand side depends on the run's M, not on this model's one learner; the rule holds this
+        # learner's own local state (one row), which the model's local-state vector reads
+        self.model.rule = self.model.make_rule(config.n_learners, rows=1)
+        self.rule = self.model.rule
         self.n_params = self.model.n_params
         self.lagged = th.zeros(self.n_params, device=self.model.device)
         self.anchor = th.zeros(self.n_params, device=self.model.device)
@@ -102,7 +104,7 @@ class LearnerStep:
     @property
     def same_sample(self) -> bool:
         """Whether the rule uses the same-sample innovation (then a resync also carries θ̂_m)."""
-        return self.model.innovation == "same_sample"
+        return self.model.rule.uses_anchor
 
     def resync(self, lagged: th.Tensor, anchor: th.Tensor | None = None) -> None:
         """Replace ∇̂_m(θ̂_m) (and, for the same-sample innovation, θ̂_m) by the controller's copies (after a restart
@@ -132,15 +134,15 @@ class LearnerStep:
             self.rollouts.append(Rollout(buffer.observations.copy(), buffer.actions.copy(), buffer.rewards.copy(),
                                          buffer.episode_starts.copy(), model.rollout_last_dones))
         first = bool(header.flags & FLAG_FORCE_UPLOAD)
-        same_sample = self.same_sample and not first
         try:
-            # this learner's ∇̂_m (1, P), and ∇̂_m^IS(θ̂_m) for the same-sample innovation: the same code as train()
-            own = model.learner_step(anchors=self.anchor[None] if same_sample else None)
+            # this learner's ∇̂_m (1, P), and ∇̂_m^IS(θ̂_m) where the rule asks for it: the same code as train()
+            anchors = self.anchor[None] if self.rule.needs_anchor_gradient(first) else None
+            own = model.learner_step(anchors=anchors)
         except NonFiniteError as error:
             raise NonFiniteError(error.what, header.iteration, self.learner) from None
         # the upload decision and δ∇_m^k: the same code as train()
         decision, innovations = model.decide_uploads(own, self.lagged[None], header.learning_rate, first,
-                                                     rule=self.rule, learners=[self.learner])
+                                                     learners=[self.learner])
         uploaded = bool(decision.uploaded[0])
         innovation = None
         if uploaded:

@@ -10,12 +10,12 @@ import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from sb3_lapg.limits import MAX_LEARNERS
 from sb3_lapg.validation import check_int
 from sb3_lapg.wrappers.initial_state import InitialStateWrapper, ResetFn
 from sb3_lapg.wrappers.reward_scale import LearnerRewardScale, validate_reward_scales
 
 #: the most learners a VecEnv of this module builds (a mistyped count should not exhaust memory)
-MAX_LEARNERS = 4096
 
 
 def make_learner_vec_env(

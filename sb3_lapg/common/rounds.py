@@ -1,0 +1,139 @@
+"""What one iteration exchanges (the learners' step, the uploads the controller receives, what it did) and what it
+logs: the same dataclasses and the same log lines in ``train()`` and in every :mod:`sb3_lapg.torchrun` runner."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.utils import obs_as_tensor
+
+from sb3_lapg.common.batch import LearnerBatch
+from sb3_lapg.common.ledger import CommunicationLedger
+from sb3_lapg.common.user_warnings import find_user_stacklevel
+
+#: iterations with no upload at all after which a warning says the rule's threshold is too high
+SILENT_ITERATIONS_WARNING = 20
+
+
+@dataclass
+class LearnerStepResult:
+    """The learners' side of one iteration.
+
+    :param batch: the rollout, arranged for the estimators.
+    :param fresh: ``(M, P)`` ∇̂_m = ∇̂_{N,T} L_m(θ^k), every learner's mini-batch gradient (eq. (9)).
+    :param sigma2: ``(M,)`` σ²_m as the rule uses it.
+    :param reference: ``(M, P)`` ∇̂_m^IS(θ̂_m), the importance-weighted gradient of the same batch at each learner's
+        last upload point (the same-sample innovation's comparison point); ``None`` unless it was asked for.
+    """
+
+    batch: LearnerBatch
+    fresh: th.Tensor
+    sigma2: np.ndarray
+    reference: th.Tensor | None = None
+
+
+@dataclass
+class Uploads:
+    """What the controller receives at iteration k, the input of :meth:`AggregatedPolicyGradient.apply_uploads`.
+
+    :param uploaded: ``(M,)`` bool, the set M^k of learners whose innovation is applied.
+    :param innovations: ``(M, P)`` δ∇_m^k = ∇̂_m(θ^k) − ∇̂_m(θ̂_m^{k−1}); rows of learners not in M^k are ignored.
+    :param innovation_sq: ``(M,)`` ‖δ∇_m^k‖² as the learners computed it (NaN: the learner did not report).
+    :param threshold: ``(M,)`` the rule's right-hand side per learner (NaN: the learner did not report).
+    :param mean_return: mean over the reporting learners of their rollouts' mean return.
+    :param sigma2: ``(M,)`` σ²_m (NaN where unknown), for the logs.
+    :param forced: ``(M,)`` uploads forced by the rule's staleness bound, for the logs.
+    """
+
+    uploaded: np.ndarray
+    innovations: th.Tensor
+    innovation_sq: np.ndarray
+    threshold: np.ndarray
+    mean_return: float
+    sigma2: np.ndarray | None = None
+    forced: np.ndarray | None = None
+
+
+@dataclass
+class RoundResult:
+    """What :meth:`AggregatedPolicyGradient.apply_uploads` did.
+
+    :param iteration: k.
+    :param uploaded: ``(M,)`` the learners whose innovation was applied.
+    :param step_sq_norm: ‖θ^{k+1} − θ^k‖².
+    :param grad_norm: ‖∇̂^k‖ of the lagged aggregate.
+    """
+
+    iteration: int
+    uploaded: np.ndarray
+    step_sq_norm: float
+    grad_norm: float
+
+
+def log_round(logger: Logger, ledger: CommunicationLedger, uploads: Uploads, learning_rate: float, grad_norm: float,
+              n_updates: int, per_episode_gradients: bool) -> None:
+    """Record iteration k's ``train/*`` and ``comm/*`` values (the same in every runner), and warn once a rule has
+    kept every learner silent for :data:`SILENT_ITERATIONS_WARNING` iterations."""
+    silent = ledger.iterations_since_any_upload()
+    reported = ~np.isnan(uploads.innovation_sq)
+    innovation_sq = uploads.innovation_sq[reported]
+    threshold = uploads.threshold[reported]
+    finite_threshold = threshold[np.isfinite(threshold)]
+    if silent == SILENT_ITERATIONS_WARNING and len(innovation_sq):
+        advice = ("lower sigma2_coef or use a number for sigma2" if per_episode_gradients
+                  else "lower xi or D")
+        warnings.warn(
+            f"No learner has uploaded for {silent} iterations: θ moves along a stale aggregate. The rule's "
+            f"threshold (mean {np.mean(finite_threshold) if len(finite_threshold) else np.inf:.3g}) exceeds "
+            f"every innovation (max {innovation_sq.max():.3g}); {advice}.",
+            stacklevel=find_user_stacklevel(),
+        )
+    record = logger.record
+    record("train/n_updates", n_updates, exclude="tensorboard")
+    record("train/learning_rate", learning_rate)
+    record("train/grad_norm", grad_norm)
+    record("train/innovation_sq_mean", float(innovation_sq.mean()) if len(innovation_sq) else float("nan"))
+    record("train/trigger_rhs", float(finite_threshold.mean()) if len(finite_threshold) else 0.0)
+    if uploads.sigma2 is not None:
+        record("train/sigma2_mean", float(np.nanmean(uploads.sigma2)) if reported.any() else float("nan"))
+    record("train/learner_return_mean", uploads.mean_return)
+    record("comm/uploads", int(np.sum(uploads.uploaded)))
+    record("comm/total_uploads", ledger.total_uploads)
+    record("comm/upload_fraction", ledger.upload_fraction)
+    record("comm/bytes_uploaded", ledger.bytes_uploaded)
+    record("comm/silent_iterations", silent)
+    staleness = ledger.staleness
+    for m, count in enumerate(ledger.uploads_per_learner):
+        record(f"comm/learner_{m}/uploads", int(count))
+        if uploads.forced is not None:
+            record(f"comm/learner_{m}/forced", int(uploads.forced[m]))
+        record(f"comm/learner_{m}/staleness", int(staleness[m]))
+        if not np.isnan(uploads.innovation_sq[m]):
+            record(f"train/learner_{m}/innovation_sq", float(uploads.innovation_sq[m]))
+            if np.isfinite(uploads.threshold[m]):
+                record(f"train/learner_{m}/threshold", float(uploads.threshold[m]))
+
+
+def log_entropy(logger: Logger, policy: BasePolicy, buffer: RolloutBuffer, learner_of: np.ndarray, n_learners: int,
+                device: th.device) -> None:
+    """``train/learner_<m>/entropy``: the mean entropy of learner m's action distribution over its rollout (the
+    collapse that a stale aggregate can cause shows here first)."""
+
+    def rows(a: np.ndarray) -> np.ndarray:
+        return a.reshape(-1, *a.shape[2:])
+
+    obs = {k: rows(v) for k, v in buffer.observations.items()} if isinstance(buffer.observations, dict) \
+        else rows(buffer.observations)
+    with th.no_grad():
+        entropy = policy.get_distribution(obs_as_tensor(obs, device)).entropy()
+    if entropy is None:  # no closed form (e.g. a squashed Gaussian)
+        return
+    entropy = entropy.reshape(buffer.rewards.shape).cpu().numpy()
+    for m in range(n_learners):
+        logger.record(f"train/learner_{m}/entropy", float(entropy[:, learner_of == m].mean()))
