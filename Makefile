@@ -65,7 +65,7 @@ test-latest:
 	$(PYTHON) -m venv .venv-latest
 	.venv-latest/bin/python -m pip install --quiet --upgrade pip
 	.venv-latest/bin/pip install --quiet $(TORCH)
-	.venv-latest/bin/pip install --quiet --upgrade --upgrade-strategy eager -e ".[$(TEST_EXTRAS)]"
+	.venv-latest/bin/pip install --quiet --upgrade --upgrade-strategy eager -e ".[$(TEST_EXTRAS)]" $(TORCH)
 	.venv-latest/bin/pip list --format=freeze > .venv-latest/versions.txt
 	.venv-latest/bin/ruff check .
 	.venv-latest/bin/python -m pytest -q

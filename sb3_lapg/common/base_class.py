@@ -30,16 +30,18 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_lapg.common import gradients
 from sb3_lapg.common.batch import LearnerBatch
 from sb3_lapg.common.critics import LocalCritics, critic_inputs, critic_settings, fit_on_rollout
+from sb3_lapg.common.env_info import BASELINES, baseline_kind, episode_horizon, pettingzoo_conversion
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.estimators import ESTIMATORS, Estimator
 from sb3_lapg.common.layout import SETTINGS, LearnerLayout, resolve_layout
 from sb3_lapg.common.ledger import CommunicationLedger
+from sb3_lapg.common.model_state import ModelState, rule_hyperparameter
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
 from sb3_lapg.common.rollouts import EpisodeRollouts
-from sb3_lapg.common.rounds import LearnerStepResult, RoundResult, Uploads, log_entropy, log_round
+from sb3_lapg.common.rounds import LearnerStepResult, RoundResult, Uploads, log_entropy, log_round, optimizer_step
 from sb3_lapg.common.rules import CommunicationRule, Decision
 from sb3_lapg.common.user_warnings import find_user_stacklevel
 from sb3_lapg.limits import MAX_LEARNERS, MAX_N_STEPS, MAX_SUB_ENVS
@@ -50,27 +52,7 @@ SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
 DEFAULT_N_ENVS = 5
 
 
-def rule_hyperparameter(name: str, doc: str = "") -> property:
-    """An algorithm attribute that IS the rule's hyper-parameter ``name``: reading it reads ``model.rule``, setting it
-    sets (and validates) it there, so the two can never disagree. Before the rule is built (in the constructor),
-    the value waits in the algorithm's pending hyper-parameters."""
-
-    def get(self: AggregatedPolicyGradient) -> Any:
-        rule = self.__dict__.get("rule")
-        return getattr(rule, name) if rule is not None else self._rule_kwargs[name]
-
-    def set_(self: AggregatedPolicyGradient, value: Any) -> None:
-        rule = self.__dict__.get("rule")
-        if rule is None:
-            self._rule_kwargs = self.rule_class.validate({**self._rule_kwargs, name: value})
-        else:
-            ledger = self.__dict__.get("communication")
-            rule.configure(trained=ledger is not None and ledger.n_iterations > 0, **{name: value})
-
-    return property(get, set_, doc=doc or f"The rule's ``{name}`` (``model.rule.{name}``).")
-
-
-class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
+class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
     """Base class of :class:`~sb3_lapg.DistPG` and :class:`~sb3_lapg.LAPG`: an SB3 on-policy algorithm that steps
     along an aggregate of M learners' policy gradients. Subclasses choose the communication rule
     (:attr:`rule_class`, built by :meth:`make_rule`). See :class:`~sb3_lapg.LAPG` for the arguments and their paper
@@ -189,24 +171,6 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
         """The rule's hyper-parameters (``model.rule``'s, or those waiting for it in the constructor)."""
         return self.rule.hyperparameters() if self.rule is not None else dict(self._rule_kwargs)
 
-    def _setup_rule(self, loading_trained: bool) -> None:
-        """Build the rule from its hyper-parameters. On load, SB3 has put the file's values (with any
-        ``custom_objects`` or ``load`` keyword in their place) into ``__dict__``, and the file's rule into
-        ``self.rule``: the new rule takes the values and the file rule's memory, so nothing can disagree."""
-        saved = {name: self.__dict__.pop(name) for name in self.rule_class.HYPERPARAMETERS if name in self.__dict__}
-        previous = self.rule
-        if previous is not None and not isinstance(previous, self.rule_class):
-            raise ValueError(f"the file's rule is a {type(previous).__name__}, not a {self.rule_class.__name__}")
-        known = previous.hyperparameters() if previous is not None else self._rule_kwargs
-        self._rule_kwargs = self.rule_class.validate({**known, **saved})
-        self.rule = None
-        rule = self.rule_class(self.n_learners, **self._rule_kwargs)
-        if previous is not None:
-            rule.load_memory_from(previous)
-        # NaN marks "not restored yet": load() checks that pytorch_variables.pth filled the windows in
-        rule.attach(self.n_params, self.n_learners, self.device, fill=float("nan") if loading_trained else 0.0)
-        self.rule = rule
-
     def _setup_model(self) -> None:
         self._warned = set()
         if getattr(self, "algorithm", type(self).__name__) != type(self).__name__:
@@ -229,9 +193,9 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
             )
         if uses_joint_policy:
             self.policy_kwargs.setdefault("n_agents", self.layout.n_agents)
-        elif self.env is not None and _pettingzoo_conversion(self.env):
+        elif self.env is not None and pettingzoo_conversion(self.env):
             warnings.warn(
-                f"{_pettingzoo_conversion(self.env)} comes from a PettingZoo conversion: its {self.env.num_envs} "
+                f"{pettingzoo_conversion(self.env)} comes from a PettingZoo conversion: its {self.env.num_envs} "
                 "sub-envs (agents x copies) are treated as independent learners of the parallel setting, each with "
                 "its own gradient of the shared policy. For the paper's multi-agent setting (learners = agents, a "
                 "joint policy) use sb3_lapg.wrappers.AgentVecEnv with policy='MultiAgentPolicy'",
@@ -260,20 +224,6 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
         if getattr(self, "_anchor_parameters", None) is None:
             self._anchor_parameters = th.full((self.n_learners, self.n_params), fill, device=self.device)
 
-    def _setup_critics(self) -> None:
-        settings = critic_settings(self.critic_kwargs)
-        if getattr(self, "critic_horizon", None) is None:  # fixed at the first set-up, saved with the model
-            self.critic_horizon = settings.pop("horizon", None) or episode_horizon(self.env, self.n_steps)
-            # saved with the model, so that a later default cannot change a loaded critic's parametrisation
-            self.critic_kwargs = {**(self.critic_kwargs or {}),
-                                  **{k: settings[k] for k in ("time_left", "loss_feature")}}
-        else:  # a model saved before these options existed keeps its critics' parametrisation
-            old = {"time_left": False, "loss_feature": False}
-            settings.update({k: v for k, v in old.items() if k not in (self.critic_kwargs or {})})
-        settings["horizon"] = self.critic_horizon
-        self.critics = LocalCritics(self.n_learners, self.observation_space, gamma=self.gamma,
-                                    **settings).to(self.device)
-
     @classmethod
     def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto",
              custom_objects: dict[str, Any] | None = None, print_system_info: bool = False,
@@ -296,53 +246,6 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
                              "(pytorch_variables.pth); it cannot be resumed")
         model.rule.check_loaded(short(path))
         return model
-
-    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
-        """SB3's ``save``; the rule's hyper-parameters are written as plain values beside the rest (readable, and
-        replaceable on load by ``custom_objects``)."""
-        values = self.rule.hyperparameters()
-        self.__dict__.update(values)  # where SB3 reads what it saves; the properties shadow these meanwhile
-        try:
-            super().save(path, exclude=exclude, include=include)
-        finally:
-            for name in values:
-                self.__dict__.pop(name, None)
-
-    # The names model files give the learners' windows (pytorch_variables.pth). Files of earlier releases hold one
-    # for every model, DistPG's and the fresh upload's included (all zeros): it is read into a throwaway tensor.
-    @property
-    def _window_sum(self) -> th.Tensor:
-        window = self.rule.window if self.rule is not None else None
-        return window.sum if window is not None else th.zeros(0, dtype=th.float64)
-
-    @property
-    def _window_count(self) -> th.Tensor:
-        window = self.rule.window if self.rule is not None else None
-        return window.count if window is not None else th.zeros(0, dtype=th.float64)
-
-    @property
-    def learner_critic_states(self) -> th.Tensor:
-        """The former name of :attr:`learner_local_states` (what checkpoints written before the windows hold)."""
-        return self.learner_local_states
-
-    @learner_critic_states.setter
-    def learner_critic_states(self, value: th.Tensor) -> None:
-        self.learner_local_states = value
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts, variables = super()._get_torch_save_params()
-        if self.critics is not None:  # each learner's V_m and its optimizer: local state, saved, never uploaded
-            state_dicts = [*state_dicts, "critics", "critics.optimizer"]
-        variables = [*variables, "_lagged_gradients", "_anchor_parameters"]
-        if self.rule.window is not None:
-            variables += ["_window_sum", "_window_count"]
-        if self.learner_local_states.numel() > 0:
-            variables.append("learner_local_states")
-        return state_dicts, variables
-
-    def _excluded_save_params(self) -> list[str]:
-        # learner_local_states travels in pytorch_variables.pth (when not empty), never as pickled data
-        return [*super()._excluded_save_params(), "_setting", "_warned", "learner_local_states", "_rule_kwargs"]
 
     # ------------------------------------------------------------------------------------------- parameters
     def parameter_vector(self) -> th.Tensor:
@@ -377,51 +280,6 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
         """θ̂_m of learner m, a copy (sent with the lagged gradient to a learner that must resync, when the rule
         uses the same-sample innovation)."""
         return self._anchor_parameters[learner].detach().cpu().clone()
-
-    # ------------------------------------------------------------------------------- learner-local state
-    # What a learner keeps that the controller does not know: its critic V_m with its Adam state, and the rule's
-    # local state (with upload="window_mean" its window, Σ_j ∇̂_m(θ^j) and s). One flat float64 vector per learner,
-    # so that sb3_lapg.torchrun can carry it to a checkpoint and back as plain numbers (never a pickle).
-    @property
-    def _critic_state_size(self) -> int:
-        return self.critics.member_state_size if self.critics is not None else 0
-
-    @property
-    def local_state_size(self) -> int:
-        """S, the length of one learner's :meth:`local_state_vector` (0: the learners keep nothing of their own)."""
-        return self._critic_state_size + self.rule.local_state_size
-
-    def local_state_vector(self, member: int = 0) -> th.Tensor:
-        """Learner ``member``'s local state, float64 ``(S,)`` on the CPU (a copy): its critic's
-        :meth:`~sb3_lapg.common.critics.LocalCritics.state_vector`, then the rule's
-        :meth:`~sb3_lapg.common.rules.CommunicationRule.local_state` (its window sum and count)."""
-        parts = [] if self.critics is None else [self.critics.state_vector(member)]
-        parts.append(self.rule.local_state(member))
-        return th.cat(parts)
-
-    def check_local_state(self, vector: th.Tensor) -> None:
-        """Raise ``ValueError`` unless ``vector`` can be one learner's :meth:`local_state_vector`: float64 ``(S,)``,
-        finite, a valid critic state, a valid rule state (a window count that is an integer in [0, 2**53])."""
-        size = self.local_state_size
-        if not isinstance(vector, th.Tensor) or vector.dtype != th.float64 or tuple(vector.shape) != (size,):
-            shape = tuple(vector.shape) if isinstance(vector, th.Tensor) else type(vector).__name__
-            raise ValueError(f"a learner's local state must be a float64 vector of shape ({size},); got {shape} "
-                             f"{getattr(vector, 'dtype', None)}")
-        if not bool(th.isfinite(vector).all()):
-            raise ValueError(f"the learner's local state has {int((~th.isfinite(vector)).sum())} non-finite value(s)")
-        critic = self._critic_state_size
-        if self.critics is not None:
-            self.critics.check_state_vector(vector[:critic].clone())
-        self.rule.check_local_state(vector[critic:])
-
-    def load_local_state(self, vector: th.Tensor, member: int = 0) -> None:
-        """Set learner ``member``'s local state from a :meth:`local_state_vector` (checked first: nothing changes
-        when it is invalid)."""
-        self.check_local_state(vector)
-        critic = self._critic_state_size
-        if self.critics is not None:
-            self.critics.load_state_vector(vector[:critic].clone(), member)
-        self.rule.load_local_state(vector[critic:], member)
 
     # ---------------------------------------------------------------------------------------------- training
     def learn(self: SelfAggregatedPG, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 1,
@@ -518,7 +376,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
                                  self.device, inputs)
             self.logger.record("train/critic_loss", mse)
         sigma2 = np.asarray(self.rule.variance(estimated_sigma2), dtype=np.float64)
-        self._check_gradients_finite(fresh, sigma2, reference)
+        gradients.check_finite(fresh, sigma2, reference, self.iteration, self.rule.is_clip)
         if hasattr(self, "_logger") and self.logger.output_formats:
             log_entropy(self.logger, self.policy, self.rollout_buffer, self.layout.learner_of_column(),
                         self.n_learners, self.device)
@@ -529,19 +387,6 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
                 if v > 0:
                     self.logger.record(f"train/learner_{m}/gradient_snr", float(max(g2 - v, 0.0) / v))
         return LearnerStepResult(batch, fresh, sigma2, reference)
-
-    def _check_gradients_finite(self, fresh: th.Tensor, sigma2: np.ndarray, reference: th.Tensor | None) -> None:
-        for m in range(self.n_learners):
-            if not bool(th.isfinite(fresh[m]).all()):
-                raise NonFiniteError("gradient", self.iteration, m, detail=(
-                    "the rollout was finite, so the policy saturated (e.g. a Gaussian's log_std ran off): lower "
-                    "learning_rate, which only has meaning relative to the reward scale (docs: troubleshooting)"))
-            if not np.isfinite(sigma2[m]):
-                raise NonFiniteError("sigma2", self.iteration, m)
-            if reference is not None and not bool(th.isfinite(reference[m]).all()):
-                raise NonFiniteError("gradient", self.iteration, m, detail=(
-                    f"its importance-weighted gradient at θ̂_m (same-sample innovation); set is_clip (now "
-                    f"{self.rule.is_clip}) to truncate the ratios"))
 
     def decide_uploads(self, step: LearnerStepResult, lagged: th.Tensor, learning_rate: float, first: bool,
                        rule: CommunicationRule | None = None, learners: list[int] | None = None,
@@ -616,7 +461,8 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
         lagged[mask] = lagged[mask] + innovations[mask]
         aggregate = lagged.sum(dim=0)  # ∇̂^k = Σ_m ∇̂_m(θ̂_m^k)
         theta = self.parameter_vector()
-        step_sq_norm = self._step(aggregate, k)  # raises, restoring θ and the optimizer, if the step is not finite
+        # raises, restoring θ and the optimizer, if the step is not finite
+        step_sq_norm = optimizer_step(self.policy, aggregate, k)
         self._lagged_gradients = lagged
         # θ̂_m = θ^k for the learners in M^k: the controller knows it without being told
         self._anchor_parameters[mask] = theta.to(self._anchor_parameters.dtype)
@@ -627,73 +473,5 @@ class AggregatedPolicyGradient(EpisodeRollouts, OnPolicyAlgorithm):
                   self.rule.per_episode_gradients)
         return RoundResult(k, uploaded, step_sq_norm, float(aggregate.norm()))
 
-    def _step(self, direction: th.Tensor, iteration: int) -> float:
-        """One optimizer step along ``direction`` (a loss gradient); ‖θ^{k+1} − θ^k‖². A non-finite result is
-        undone (θ and the optimizer's state restored) and raised."""
-        params = list(self.policy.parameters())
-        before = th.nn.utils.parameters_to_vector(params).detach().clone()
-        saved_state = {id(p): {key: (value.clone() if th.is_tensor(value) else value)
-                               for key, value in self.policy.optimizer.state[p].items()} for p in params}
-        self.policy.optimizer.zero_grad(set_to_none=True)
-        offset = 0
-        for p in params:
-            p.grad = direction[offset : offset + p.numel()].reshape(p.shape).to(p.dtype).clone()
-            offset += p.numel()
-        try:
-            self.policy.optimizer.step()
-            overflow = False
-        except (RuntimeError, OverflowError) as error:
-            if "overflow" not in str(error):  # only an overflow is a non-finite step; anything else is a real error
-                raise
-            overflow = True  # e.g. Adam: "value cannot be converted to type float without overflow"
-        self.policy.optimizer.zero_grad(set_to_none=True)
-        after = th.nn.utils.parameters_to_vector(params).detach()
-        step_sq_norm = float("inf") if overflow else float(((after - before) ** 2).sum())
-        if not np.isfinite(step_sq_norm):
-            with th.no_grad():
-                th.nn.utils.vector_to_parameters(before, params)
-            for p in params:
-                self.policy.optimizer.state[p] = saved_state[id(p)]
-            raise NonFiniteError("step", iteration, detail="θ^{k+1} would not be finite (stepsize too large?)")
-        return step_sq_norm
-
-
-BASELINES = ("none", "leave_one_out", "critic")
-
-
-def baseline_kind(baseline: bool | str) -> str:
-    """The baseline option as one of :data:`BASELINES` (``False`` is ``"none"``, ``True`` ``"leave_one_out"``)."""
-    if isinstance(baseline, (bool, np.bool_)):
-        return "leave_one_out" if baseline else "none"
-    if baseline not in BASELINES:
-        raise ValueError(f"baseline={short(baseline)} is invalid: allowed values are True, False, "
-                         f"{', '.join(repr(b) for b in BASELINES)}")
-    return baseline
-
-
-def episode_horizon(env: VecEnv | None, default: int) -> int:
-    """The episode length cap of the env's sub-envs when it says (Gymnasium's ``spec.max_episode_steps``, a
-    PettingZoo-style ``max_cycles``), else ``default``: the scale of the critics' time feature."""
-    if env is not None:
-        for name, read in (("spec", lambda v: getattr(v, "max_episode_steps", None)), ("max_cycles", lambda v: v)):
-            try:
-                value = read(env.get_attr(name, indices=[0])[0])
-            except (AttributeError, TypeError, IndexError):
-                continue
-            if isinstance(value, (int, np.integer)) and 0 < value <= MAX_N_STEPS:
-                return int(value)
-    return int(default)
-
-
-def _pettingzoo_conversion(env: Any) -> str | None:
-    """The class name of a VecEnv layer made by SuperSuit or PettingZoo (agents flattened into sub-envs), if any."""
-    layer, seen = env, 0
-    while layer is not None and seen < 32:
-        module = type(layer).__module__ or ""
-        if module.startswith(("supersuit", "pettingzoo")):
-            return type(layer).__name__
-        layer, seen = getattr(layer, "venv", None), seen + 1
-    return None
-
-
-__all__ = ["AggregatedPolicyGradient", "LearnerStepResult", "RoundResult", "Uploads", "rule_hyperparameter"]
+__all__ = ["BASELINES", "AggregatedPolicyGradient", "LearnerStepResult", "RoundResult", "Uploads", "baseline_kind",
+           "episode_horizon", "rule_hyperparameter"]

@@ -22,6 +22,7 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 from torch.func import functional_call, vjp, vmap
 
 from sb3_lapg.common.batch import LearnerBatch
+from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.estimators import Estimator, batched_gradients
 from sb3_lapg.common.estimators import importance_weights as weights_at_anchor
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
@@ -170,3 +171,19 @@ def same_sample_gradients(policy: BasePolicy, setting_log_prob: SettingLogProb, 
 
     grads = vmap(per_group)(anchored_parameters(policy, batch, anchors), observations, batch.actions, weights)
     return learner_means(grads, batch, anchors.shape[0])[0]
+
+
+def check_finite(fresh: th.Tensor, sigma2: np.ndarray, reference: th.Tensor | None, iteration: int,
+                 is_clip: float | None) -> None:
+    """Raise :class:`NonFiniteError`, naming the learner, for a non-finite gradient, σ²_m or anchor gradient."""
+    for m in range(len(fresh)):
+        if not bool(th.isfinite(fresh[m]).all()):
+            raise NonFiniteError("gradient", iteration, m, detail=(
+                "the rollout was finite, so the policy saturated (e.g. a Gaussian's log_std ran off): lower "
+                "learning_rate, which only has meaning relative to the reward scale (docs: troubleshooting)"))
+        if not np.isfinite(sigma2[m]):
+            raise NonFiniteError("sigma2", iteration, m)
+        if reference is not None and not bool(th.isfinite(reference[m]).all()):
+            raise NonFiniteError("gradient", iteration, m, detail=(
+                f"its importance-weighted gradient at θ̂_m (same-sample innovation); set is_clip (now "
+                f"{is_clip}) to truncate the ratios"))

@@ -14,6 +14,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import obs_as_tensor
 
 from sb3_lapg.common.batch import LearnerBatch
+from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.user_warnings import find_user_stacklevel
 
@@ -137,3 +138,34 @@ def log_entropy(logger: Logger, policy: BasePolicy, buffer: RolloutBuffer, learn
     entropy = entropy.reshape(buffer.rewards.shape).cpu().numpy()
     for m in range(n_learners):
         logger.record(f"train/learner_{m}/entropy", float(entropy[:, learner_of == m].mean()))
+
+
+def optimizer_step(policy: BasePolicy, direction: th.Tensor, iteration: int) -> float:
+    """One optimizer step along ``direction`` (a loss gradient); ‖θ^{k+1} − θ^k‖². A non-finite result is
+    undone (θ and the optimizer's state restored) and raised."""
+    params = list(policy.parameters())
+    before = th.nn.utils.parameters_to_vector(params).detach().clone()
+    saved_state = {id(p): {key: (value.clone() if th.is_tensor(value) else value)
+                           for key, value in policy.optimizer.state[p].items()} for p in params}
+    policy.optimizer.zero_grad(set_to_none=True)
+    offset = 0
+    for p in params:
+        p.grad = direction[offset : offset + p.numel()].reshape(p.shape).to(p.dtype).clone()
+        offset += p.numel()
+    try:
+        policy.optimizer.step()
+        overflow = False
+    except (RuntimeError, OverflowError) as error:
+        if "overflow" not in str(error):  # only an overflow is a non-finite step; anything else is a real error
+            raise
+        overflow = True  # e.g. Adam: "value cannot be converted to type float without overflow"
+    policy.optimizer.zero_grad(set_to_none=True)
+    after = th.nn.utils.parameters_to_vector(params).detach()
+    step_sq_norm = float("inf") if overflow else float(((after - before) ** 2).sum())
+    if not np.isfinite(step_sq_norm):
+        with th.no_grad():
+            th.nn.utils.vector_to_parameters(before, params)
+        for p in params:
+            policy.optimizer.state[p] = saved_state[id(p)]
+        raise NonFiniteError("step", iteration, detail="θ^{k+1} would not be finite (stepsize too large?)")
+    return step_sq_norm

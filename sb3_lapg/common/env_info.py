@@ -1,0 +1,49 @@
+"""What an algorithm reads off its environment and arguments: the baseline option's kind, the episode cap of the
+sub-envs (the critics' time scale), and whether a VecEnv came from a PettingZoo conversion."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_lapg.limits import MAX_N_STEPS
+from sb3_lapg.validation import short
+
+BASELINES = ("none", "leave_one_out", "critic")
+
+
+def baseline_kind(baseline: bool | str) -> str:
+    """The baseline option as one of :data:`BASELINES` (``False`` is ``"none"``, ``True`` ``"leave_one_out"``)."""
+    if isinstance(baseline, (bool, np.bool_)):
+        return "leave_one_out" if baseline else "none"
+    if baseline not in BASELINES:
+        raise ValueError(f"baseline={short(baseline)} is invalid: allowed values are True, False, "
+                         f"{', '.join(repr(b) for b in BASELINES)}")
+    return baseline
+
+
+def episode_horizon(env: VecEnv | None, default: int) -> int:
+    """The episode length cap of the env's sub-envs when it says (Gymnasium's ``spec.max_episode_steps``, a
+    PettingZoo-style ``max_cycles``), else ``default``: the scale of the critics' time feature."""
+    if env is not None:
+        for name, read in (("spec", lambda v: getattr(v, "max_episode_steps", None)), ("max_cycles", lambda v: v)):
+            try:
+                value = read(env.get_attr(name, indices=[0])[0])
+            except (AttributeError, TypeError, IndexError):
+                continue
+            if isinstance(value, (int, np.integer)) and 0 < value <= MAX_N_STEPS:
+                return int(value)
+    return int(default)
+
+
+def pettingzoo_conversion(env: Any) -> str | None:
+    """The class name of a VecEnv layer made by SuperSuit or PettingZoo (agents flattened into sub-envs), if any."""
+    layer, seen = env, 0
+    while layer is not None and seen < 32:
+        module = type(layer).__module__ or ""
+        if module.startswith(("supersuit", "pettingzoo")):
+            return type(layer).__name__
+        layer, seen = getattr(layer, "venv", None), seen + 1
+    return None

@@ -1,0 +1,162 @@
+"""The rule's hyper-parameters as algorithm attributes (:func:`rule_hyperparameter`), and what an algorithm keeps
+besides θ, in the form files and the torchrun runner carry it: the lazy state in
+``pytorch_variables.pth`` (lagged gradients, anchors, the rule's windows), the rule's hyper-parameters as plain saved
+values, and each learner's local state (its critic, the rule's window) as one float64 vector. A mixin of
+:class:`~sb3_lapg.common.base_class.AggregatedPolicyGradient`, whose attributes it reads."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+
+from sb3_lapg.common.critics import LocalCritics, critic_settings
+from sb3_lapg.common.env_info import episode_horizon
+
+
+def rule_hyperparameter(name: str, doc: str = "") -> property:
+    """An algorithm attribute that IS the rule's hyper-parameter ``name``: reading it reads ``model.rule``, setting it
+    sets (and validates) it there, so the two can never disagree. Before the rule is built (in the constructor),
+    the value waits in the algorithm's pending hyper-parameters."""
+
+    def get(self: Any) -> Any:
+        rule = self.__dict__.get("rule")
+        return getattr(rule, name) if rule is not None else self._rule_kwargs[name]
+
+    def set_(self: Any, value: Any) -> None:
+        rule = self.__dict__.get("rule")
+        if rule is None:
+            self._rule_kwargs = self.rule_class.validate({**self._rule_kwargs, name: value})
+        else:
+            ledger = self.__dict__.get("communication")
+            rule.configure(trained=ledger is not None and ledger.n_iterations > 0, **{name: value})
+
+    return property(get, set_, doc=doc or f"The rule's ``{name}`` (``model.rule.{name}``).")
+
+
+class ModelState:
+    """Saving, the rule and the critics built from saved values, and the learners' local state (see the module)."""
+
+    def _setup_rule(self, loading_trained: bool) -> None:
+        """Build the rule from its hyper-parameters. On load, SB3 has put the file's values (with any
+        ``custom_objects`` or ``load`` keyword in their place) into ``__dict__``, and the file's rule into
+        ``self.rule``: the new rule takes the values and the file rule's memory, so nothing can disagree."""
+        saved = {name: self.__dict__.pop(name) for name in self.rule_class.HYPERPARAMETERS if name in self.__dict__}
+        previous = self.rule
+        if previous is not None and not isinstance(previous, self.rule_class):
+            raise ValueError(f"the file's rule is a {type(previous).__name__}, not a {self.rule_class.__name__}")
+        known = previous.hyperparameters() if previous is not None else self._rule_kwargs
+        self._rule_kwargs = self.rule_class.validate({**known, **saved})
+        self.rule = None
+        rule = self.rule_class(self.n_learners, **self._rule_kwargs)
+        if previous is not None:
+            rule.load_memory_from(previous)
+        # NaN marks "not restored yet": load() checks that pytorch_variables.pth filled the windows in
+        rule.attach(self.n_params, self.n_learners, self.device, fill=float("nan") if loading_trained else 0.0)
+        self.rule = rule
+
+    def _setup_critics(self) -> None:
+        settings = critic_settings(self.critic_kwargs)
+        if getattr(self, "critic_horizon", None) is None:  # fixed at the first set-up, saved with the model
+            self.critic_horizon = settings.pop("horizon", None) or episode_horizon(self.env, self.n_steps)
+            # saved with the model, so that a later default cannot change a loaded critic's parametrisation
+            self.critic_kwargs = {**(self.critic_kwargs or {}),
+                                  **{k: settings[k] for k in ("time_left", "loss_feature")}}
+        else:  # a model saved before these options existed keeps its critics' parametrisation
+            old = {"time_left": False, "loss_feature": False}
+            settings.update({k: v for k, v in old.items() if k not in (self.critic_kwargs or {})})
+        settings["horizon"] = self.critic_horizon
+        self.critics = LocalCritics(self.n_learners, self.observation_space, gamma=self.gamma,
+                                    **settings).to(self.device)
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """SB3's ``save``; the rule's hyper-parameters are written as plain values beside the rest (readable, and
+        replaceable on load by ``custom_objects``)."""
+        values = self.rule.hyperparameters()
+        self.__dict__.update(values)  # where SB3 reads what it saves; the properties shadow these meanwhile
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            for name in values:
+                self.__dict__.pop(name, None)
+
+    # The names model files give the learners' windows (pytorch_variables.pth). Files of earlier releases hold one
+    # for every model, DistPG's and the fresh upload's included (all zeros): it is read into a throwaway tensor.
+    @property
+    def _window_sum(self) -> th.Tensor:
+        window = self.rule.window if self.rule is not None else None
+        return window.sum if window is not None else th.zeros(0, dtype=th.float64)
+
+    @property
+    def _window_count(self) -> th.Tensor:
+        window = self.rule.window if self.rule is not None else None
+        return window.count if window is not None else th.zeros(0, dtype=th.float64)
+
+    @property
+    def learner_critic_states(self) -> th.Tensor:
+        """The former name of :attr:`learner_local_states` (what checkpoints written before the windows hold)."""
+        return self.learner_local_states
+
+    @learner_critic_states.setter
+    def learner_critic_states(self, value: th.Tensor) -> None:
+        self.learner_local_states = value
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        if self.critics is not None:  # each learner's V_m and its optimizer: local state, saved, never uploaded
+            state_dicts = [*state_dicts, "critics", "critics.optimizer"]
+        variables = [*variables, "_lagged_gradients", "_anchor_parameters"]
+        if self.rule.window is not None:
+            variables += ["_window_sum", "_window_count"]
+        if self.learner_local_states.numel() > 0:
+            variables.append("learner_local_states")
+        return state_dicts, variables
+
+    def _excluded_save_params(self) -> list[str]:
+        # learner_local_states travels in pytorch_variables.pth (when not empty), never as pickled data
+        return [*super()._excluded_save_params(), "_setting", "_warned", "learner_local_states", "_rule_kwargs"]
+
+    # ------------------------------------------------------------------------------- learner-local state
+    # What a learner keeps that the controller does not know: its critic V_m with its Adam state, and the rule's
+    # local state (with upload="window_mean" its window, Σ_j ∇̂_m(θ^j) and s). One flat float64 vector per learner,
+    # so that sb3_lapg.torchrun can carry it to a checkpoint and back as plain numbers (never a pickle).
+    @property
+    def _critic_state_size(self) -> int:
+        return self.critics.member_state_size if self.critics is not None else 0
+
+    @property
+    def local_state_size(self) -> int:
+        """S, the length of one learner's :meth:`local_state_vector` (0: the learners keep nothing of their own)."""
+        return self._critic_state_size + self.rule.local_state_size
+
+    def local_state_vector(self, member: int = 0) -> th.Tensor:
+        """Learner ``member``'s local state, float64 ``(S,)`` on the CPU (a copy): its critic's
+        :meth:`~sb3_lapg.common.critics.LocalCritics.state_vector`, then the rule's
+        :meth:`~sb3_lapg.common.rules.CommunicationRule.local_state` (its window sum and count)."""
+        parts = [] if self.critics is None else [self.critics.state_vector(member)]
+        parts.append(self.rule.local_state(member))
+        return th.cat(parts)
+
+    def check_local_state(self, vector: th.Tensor) -> None:
+        """Raise ``ValueError`` unless ``vector`` can be one learner's :meth:`local_state_vector`: float64 ``(S,)``,
+        finite, a valid critic state, a valid rule state (a window count that is an integer in [0, 2**53])."""
+        size = self.local_state_size
+        if not isinstance(vector, th.Tensor) or vector.dtype != th.float64 or tuple(vector.shape) != (size,):
+            shape = tuple(vector.shape) if isinstance(vector, th.Tensor) else type(vector).__name__
+            raise ValueError(f"a learner's local state must be a float64 vector of shape ({size},); got {shape} "
+                             f"{getattr(vector, 'dtype', None)}")
+        if not bool(th.isfinite(vector).all()):
+            raise ValueError(f"the learner's local state has {int((~th.isfinite(vector)).sum())} non-finite value(s)")
+        critic = self._critic_state_size
+        if self.critics is not None:
+            self.critics.check_state_vector(vector[:critic].clone())
+        self.rule.check_local_state(vector[critic:])
+
+    def load_local_state(self, vector: th.Tensor, member: int = 0) -> None:
+        """Set learner ``member``'s local state from a :meth:`local_state_vector` (checked first: nothing changes
+        when it is invalid)."""
+        self.check_local_state(vector)
+        critic = self._critic_state_size
+        if self.critics is not None:
+            self.critics.load_state_vector(vector[:critic].clone(), member)
+        self.rule.load_local_state(vector[critic:], member)
