@@ -254,7 +254,7 @@ def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: l
     th.testing.assert_close(ours.anchor_parameters, single.anchor_parameters, rtol=1e-5, atol=1e-6)
     for m, learner in enumerate(sim.learners):
         assert th.equal(learner.anchor, ours.anchor_parameters[m])
-    if ours.upload == "window_mean":  # each learner's window: its own, in train() the model's row m
+    if ours.rule.keeps_window:  # each learner's window: its own, in train() the model's row m
         u = ours.communication.uploads  # a window of several gradients was uploaded, or one is still open
         assert (any(not u[k, m] and u[k + 1:, m].any() for k in range(1, len(u))
                                                      for m in range(M)) or bool((single._window_count > 0).any()))

@@ -166,3 +166,19 @@ def test_no_code_outside_the_rule_module_compares_innovation_or_upload_to_a_stri
                 if lines := _string_comparisons(path):
                     found[os.path.relpath(path, root)] = lines
     assert found == {}
+
+
+def test_the_config_table_is_the_constructors_signature() -> None:
+    """One declared table (config.HYPERPARAM_TYPES) beside the signatures, never a second list kept by hand: every
+    constructor argument that a config entry may set is in it, and nothing else."""
+    import inspect
+
+    from sb3_lapg.config import HYPERPARAM_TYPES
+
+    not_config = {"self", "policy", "env", "n_envs", "tensorboard_log", "policy_kwargs", "verbose", "seed", "device",
+                  "_init_setup_model"}
+    lapg = set(inspect.signature(LAPG.__init__).parameters) - not_config
+    assert lapg == set(HYPERPARAM_TYPES)
+    assert set(LAPGCondition.HYPERPARAMETERS) <= lapg
+    distpg = set(inspect.signature(DistPG.__init__).parameters) - not_config
+    assert distpg == lapg - set(LAPGCondition.HYPERPARAMETERS)

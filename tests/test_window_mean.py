@@ -16,6 +16,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_lapg import LAPG
+from sb3_lapg.common import base_class
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.envs import cooperative_navigation_v0
 from sb3_lapg.wrappers import LearnerRewardScale
@@ -190,17 +191,17 @@ def test_a_file_without_or_with_invalid_windows_is_refused(tmp_path) -> None:
     assert th.equal(LAPG.load(tmp_path / "model.zip")._window_sum, model._window_sum)
 
 
-def test_a_failed_step_leaves_the_windows_unchanged() -> None:
+def test_a_failed_step_leaves_the_windows_unchanged(monkeypatch: pytest.MonkeyPatch) -> None:
     model = _cartpole()
     model.set_logger(Logger(folder=None, output_formats=[]))
     for _ in range(3):
         _one_iteration(model)
     before = (model._window_sum.clone(), model._window_count.clone(), model.lagged_gradients)
 
-    def failing(direction: th.Tensor, iteration: int) -> float:
+    def failing(policy, direction: th.Tensor, iteration: int) -> float:
         raise NonFiniteError("step", iteration)
 
-    model._step = failing  # type: ignore[method-assign]
+    monkeypatch.setattr(base_class, "optimizer_step", failing)  # the step apply_uploads takes
     with pytest.raises(NonFiniteError):
         _one_iteration(model)
     assert th.equal(model._window_sum, before[0]) and th.equal(model._window_count, before[1])

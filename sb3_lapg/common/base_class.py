@@ -87,10 +87,10 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
-        rule_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        # the rule's hyper-parameters, checked before anything is built; from _setup_model on the rule holds them
-        self._rule_kwargs = self.rule_class.validate(dict(rule_kwargs or {}))
+        # the rule's hyper-parameters (a subclass's constructor sets them first), checked before anything is built;
+        # from _setup_model on, the rule holds them
+        self._rule_kwargs = self.rule_class.validate(dict(self.__dict__.get("_rule_kwargs", {})))
         if not callable(learning_rate):
             check_real("learning_rate", learning_rate, low=0.0, low_open=True)
         check_int("n_steps", n_steps, minimum=1, maximum=MAX_N_STEPS)

@@ -31,9 +31,8 @@ class LAPG(AggregatedPolicyGradient):
     The paper's rule is ``innovation="stale", upload="fresh"`` (and ``movement="step"`` with its heavy-ball SGD, the
     ``*-paper`` config entries). The defaults, chosen by the Pareto sweep of ``docs/benchmarks.md``, test the
     innovation on the current batch (``innovation="same_sample"``) and upload the mean of a learner's gradients since
-    its last upload (``upload="window_mean"``): at the paper's N = 10 the gradients are mostly noise, and these two
-    keep PG's return with 19–34 % of its uploads on the Cooperative Navigation set-ups, where the paper's rule needs
-    about half of them (all of them with equal learners).
+    its last upload (``upload="window_mean"``): at the paper's N = 10 the gradients are mostly noise, which the two
+    average out (what they save, measured against the paper's rule: ``docs/benchmarks.md``, the Pareto sweep).
     Learners are the sub-envs of the VecEnv (parallel RL) or, with an agent-grouped VecEnv and
     ``"MultiAgentPolicy"``, the agents (multi-agent RL, eq. (3)). Uploads are recorded in ``model.communication``.
 
@@ -165,6 +164,8 @@ class LAPG(AggregatedPolicyGradient):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        self._rule_kwargs = dict(D=D, xi=xi, sigma2=sigma2, sigma2_coef=sigma2_coef, movement=movement,
+                                 max_staleness=max_staleness, innovation=innovation, is_clip=is_clip, upload=upload)
         super().__init__(
             policy,
             env,
@@ -184,6 +185,4 @@ class LAPG(AggregatedPolicyGradient):
             seed=seed,
             device=device,
             _init_setup_model=_init_setup_model,
-            rule_kwargs=dict(D=D, xi=xi, sigma2=sigma2, sigma2_coef=sigma2_coef, movement=movement,
-                             max_staleness=max_staleness, innovation=innovation, is_clip=is_clip, upload=upload),
         )
