@@ -59,3 +59,30 @@ def test_torchrun_simulation_matches_the_golden_trace(name: str, algo: str, hp: 
 def test_an_old_model_file_loads_and_continues_as_recorded(name: str, algo: str, setting: str, kwargs: dict) -> None:
     path = os.path.join(golden.FILES, f"{name}.zip")
     _same(f"file/{name}", golden._run_trace(golden.continue_from_file(algo, setting, path)))
+
+
+CHECKPOINTS = dict(np.load(os.path.join(golden.HERE, "checkpoint_traces.npz")))
+#: the variants of tests/golden/make_old_checkpoints.py
+CHECKPOINT_RUNS = {"ckpt-lapg-default": ("lapg", ["n_steps=64"]),
+                   "ckpt-lapg-paper": ("lapg", ["n_steps=64", "innovation=stale", "upload=fresh", "baseline=false",
+                                                "xi=1"]),
+                   "ckpt-distpg": ("distpg", ["n_steps=64"])}
+
+
+@pytest.mark.parametrize("name", sorted(CHECKPOINT_RUNS))
+def test_an_old_torchrun_checkpoint_resumes_as_the_old_release_ran(name: str, tmp_path) -> None:
+    """A torchrun checkpoint written by the release before the rule refactor, stopped after 3 of 6 iterations, resumed
+    by today's code: θ and the upload pattern end where the old release's uninterrupted run ended."""
+    import shutil
+
+    from sb3_lapg.torchrun import build_config, simulate
+
+    logdir = tmp_path / name
+    shutil.copytree(os.path.join(golden.FILES, "torchrun", name), logdir)
+    algo, hp = CHECKPOINT_RUNS[name]
+    config = build_config(algo=algo, env_id="CartPole-v1", n_learners=2, n_timesteps=2 * 64 * 6, seed=3,
+                          conf_file=None, config_name=None, hp=hp, logdir=str(logdir), resume=True)
+    model = simulate(config).controller.model
+    assert model.communication.n_iterations == 6
+    assert np.array_equal(model.parameter_vector().cpu().numpy(), CHECKPOINTS[f"{name}/theta"])
+    assert np.array_equal(np.asarray(model.communication.uploads, dtype=bool), CHECKPOINTS[f"{name}/uploads"])
