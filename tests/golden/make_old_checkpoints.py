@@ -25,7 +25,7 @@ VARIANTS = {
 }
 traces = {}
 for name, (algo, hp) in VARIANTS.items():
-    def config(logdir, **o):
+    def config(logdir, algo=algo, hp=hp, **o):
         return build_config(algo=algo, env_id="CartPole-v1", n_learners=2, n_timesteps=2 * 64 * 6, seed=3,
                             conf_file=None, config_name=None, hp=hp, logdir=logdir, **o)
     straight = simulate(config(os.path.join(out, "tmp", name, "straight")))
