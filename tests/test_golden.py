@@ -86,3 +86,25 @@ def test_an_old_torchrun_checkpoint_resumes_as_the_old_release_ran(name: str, tm
     assert model.communication.n_iterations == 6
     assert np.array_equal(model.parameter_vector().cpu().numpy(), CHECKPOINTS[f"{name}/theta"])
     assert np.array_equal(np.asarray(model.communication.uploads, dtype=bool), CHECKPOINTS[f"{name}/uploads"])
+
+
+def test_files_carry_their_version_and_a_newer_one_is_refused(tmp_path) -> None:
+    """The old fixtures are version 1 (no ``file_version``): loaded through sb3_lapg.common.legacy.upgrade; what this
+    release saves is version 2; a file of a newer release is refused in one line that names the field."""
+    import json
+    import zipfile
+
+    from sb3_lapg import LAPG
+    from sb3_lapg.common.legacy import FILE_VERSION
+
+    old = os.path.join(golden.FILES, "lapg-paper-parallel.zip")
+    saved = json.loads(zipfile.ZipFile(old).read("data"))
+    assert "file_version" not in saved
+    model = LAPG.load(old)
+    assert model.innovation == "stale" and model.upload == "fresh"  # as it was trained
+    assert all(getattr(model, k) == saved[k] for k in ("D", "xi", "sigma2_coef", "movement", "innovation", "upload"))
+    model.save(tmp_path / "new.zip")
+    data = json.loads(zipfile.ZipFile(tmp_path / "new.zip").read("data"))
+    assert data["file_version"] == FILE_VERSION == 2 and data["xi"] == model.xi and data["innovation"] == "stale"
+    with pytest.raises(ValueError, match=r"^file_version=3 is not one this release reads \(1 to 2\)"):
+        LAPG.load(tmp_path / "new.zip", custom_objects={"file_version": 3})

@@ -35,6 +35,7 @@ from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.estimators import ESTIMATORS, Estimator
 from sb3_lapg.common.layout import SETTINGS, LearnerLayout, resolve_layout
 from sb3_lapg.common.ledger import CommunicationLedger
+from sb3_lapg.common.legacy import upgrade
 from sb3_lapg.common.model_state import ModelState, rule_hyperparameter
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
@@ -173,6 +174,9 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         self._warned = set()
+        version = self.__dict__.pop("file_version", None)
+        if self.rule is not None:  # read from a file (or set up again): bring an older file's state up to date
+            upgrade(self.__dict__, version)
         if getattr(self, "algorithm", type(self).__name__) != type(self).__name__:
             raise ValueError(f"this file holds a {self.algorithm} model; load it with {self.algorithm}.load, not "
                              f"{type(self).__name__}.load (their communication rules differ)")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import os
 from collections.abc import Iterator
-from typing import Any
 
 import numpy as np
 
@@ -49,22 +48,6 @@ class CommunicationLedger:
         self._cumulative.append(int(self._per_learner.sum()))
         self._silent = 0 if uploaded.any() else self._silent + 1
         self._staleness = np.where(uploaded, 0, self._staleness + 1)
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        # ledgers pickled before the running totals existed
-        self.__dict__.update(state)
-        if "_per_learner" not in state:
-            self._per_learner = self.uploads.sum(axis=0).astype(np.int64)
-            self._cumulative = np.cumsum(self.uploads_per_iteration).astype(int).tolist()
-            self._silent = 0
-            for row in reversed(self._uploads):
-                if row.any():
-                    break
-                self._silent += 1
-        if "_staleness" not in state:
-            self._staleness = np.zeros(self.n_learners, dtype=np.int64)
-            for row in self._uploads:
-                self._staleness = np.where(row, 0, self._staleness + 1)
 
     @property
     def n_iterations(self) -> int:

@@ -12,6 +12,7 @@ import torch as th
 
 from sb3_lapg.common.critics import LocalCritics, critic_settings
 from sb3_lapg.common.env_info import episode_horizon
+from sb3_lapg.common.legacy import FILE_VERSION
 
 
 def rule_hyperparameter(name: str, doc: str = "") -> property:
@@ -62,9 +63,6 @@ class ModelState:
             # saved with the model, so that a later default cannot change a loaded critic's parametrisation
             self.critic_kwargs = {**(self.critic_kwargs or {}),
                                   **{k: settings[k] for k in ("time_left", "loss_feature")}}
-        else:  # a model saved before these options existed keeps its critics' parametrisation
-            old = {"time_left": False, "loss_feature": False}
-            settings.update({k: v for k, v in old.items() if k not in (self.critic_kwargs or {})})
         settings["horizon"] = self.critic_horizon
         self.critics = LocalCritics(self.n_learners, self.observation_space, gamma=self.gamma,
                                     **settings).to(self.device)
@@ -72,7 +70,7 @@ class ModelState:
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         """SB3's ``save``; the rule's hyper-parameters are written as plain values beside the rest (readable, and
         replaceable on load by ``custom_objects``)."""
-        values = self.rule.hyperparameters()
+        values = {**self.rule.hyperparameters(), "file_version": FILE_VERSION}
         self.__dict__.update(values)  # where SB3 reads what it saves; the properties shadow these meanwhile
         try:
             super().save(path, exclude=exclude, include=include)

@@ -449,12 +449,6 @@ class LAPGCondition(CommunicationRule):
         if attached is not None and self.keeps_window != (self.window is not None):
             self.attach(*attached)
 
-    def __setstate__(self, state: dict[str, Any]) -> None:  # rules pickled before an option existed: the paper's
-        super().__setstate__(state)
-        for name, default in LEGACY_DEFAULTS.items():
-            self.__dict__.setdefault(name, default)
-        self.__dict__.setdefault("staleness", np.zeros(self.n_learners, dtype=np.float64))
-
     @property
     def per_episode_gradients(self) -> bool:
         return self.sigma2 == "batch"
@@ -505,12 +499,6 @@ class LAPGCondition(CommunicationRule):
         self.load_state_dict({"step_history": history,
                               "staleness": np.asarray(getattr(saved, "staleness", self.staleness), np.float64)})
         self.staleness = np.asarray(getattr(saved, "staleness", self.staleness), dtype=np.float64).copy()
-
-
-#: hyper-parameters of files written before an option existed: the value that reproduces how they were trained
-#: (the paper's rule), as opposed to today's constructor defaults
-LEGACY_DEFAULTS: dict[str, Any] = {"movement": "step", "max_staleness": None, "innovation": "stale",
-                                   "is_clip": None, "upload": "fresh", "sigma2": 0.0}
 
 
 def check_sigma2(sigma2: Any) -> float | str:
