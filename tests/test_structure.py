@@ -106,3 +106,18 @@ def test_drivers_use_only_the_public_api() -> None:
 def test_private_access_finder_sees_one() -> None:
     source = "def f(model, self):\n    self._ok = super()._ok\n    return model._lagged_gradients\n"
     assert private_accesses(source, "x.py") == ["x.py:3: ._lagged_gradients"]
+
+
+#: the size budget of the algorithm's glue: SB3 glue and Algorithm 2's order of steps, the rest in modules of its own
+BASE_CLASS_LINES, CLASS_LINES = 500, 400
+
+
+def test_the_base_class_stays_glue_and_no_class_is_huge() -> None:
+    base = PACKAGE / "common" / "base_class.py"
+    assert len(base.read_text().splitlines()) <= BASE_CLASS_LINES
+    huge = []
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > CLASS_LINES:
+                huge.append(f"{path.relative_to(PACKAGE)}: {node.name} ({node.end_lineno - node.lineno + 1} lines)")
+    assert not huge, huge

@@ -46,7 +46,7 @@ from sb3_lapg.common.rounds import LearnerStepResult, RoundResult, Uploads, log_
 from sb3_lapg.common.rules import CommunicationRule, Decision
 from sb3_lapg.common.user_warnings import find_user_stacklevel
 from sb3_lapg.limits import MAX_LEARNERS, MAX_N_STEPS, MAX_SUB_ENVS
-from sb3_lapg.validation import check_choice, check_int, check_real, short
+from sb3_lapg.validation import check_choice, check_int, check_real
 
 SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
 
@@ -227,63 +227,6 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
             self._lagged_gradients = th.full((self.n_learners, self.n_params), fill, device=self.device)
         if getattr(self, "_anchor_parameters", None) is None:
             self._anchor_parameters = th.full((self.n_learners, self.n_params), fill, device=self.device)
-
-    @classmethod
-    def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto",
-             custom_objects: dict[str, Any] | None = None, print_system_info: bool = False,
-             force_reset: bool = True, **kwargs: Any) -> Any:
-        """SB3's ``load``, refusing a file of the other algorithm class or one that lost its lazy state.
-
-        The rule's hyper-parameters may be replaced as any saved value (``custom_objects={"xi": 0.5}`` or
-        ``xi=0.5``); the rule is built from them, so it decides with the new value.
-        ``env`` may have another number of learners than the model was trained with (to predict or evaluate, e.g.
-        on one env); continuing to train then needs the original learners, which :meth:`learn` checks.
-        """
-        model = super().load(path, env=env, device=device, custom_objects=custom_objects,
-                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
-        if th.isnan(model._lagged_gradients).any():
-            raise ValueError(f"{short(path)} has trained but lacks its lagged gradients (pytorch_variables.pth); "
-                             "it cannot be resumed")
-        if model.rule.uses_anchor and th.isnan(model._anchor_parameters).any():
-            raise ValueError(f"{short(path)} has trained with a rule that tests at θ̂_m ({type(model.rule).__name__}"
-                             f" {model.rule.hyperparameters()}) but lacks the learners' upload points θ̂_m "
-                             "(pytorch_variables.pth); it cannot be resumed")
-        model.rule.check_loaded(short(path))
-        return model
-
-    # ------------------------------------------------------------------------------------------- parameters
-    def parameter_vector(self) -> th.Tensor:
-        """θ as one flat vector (a copy), in the order of the gradients and the ledger."""
-        return th.nn.utils.parameters_to_vector(self.policy.parameters()).detach().clone()
-
-    def set_parameter_vector(self, theta: th.Tensor) -> None:
-        """Set θ from a flat vector (as broadcast by the controller)."""
-        theta = th.as_tensor(theta)
-        if theta.shape != (self.n_params,) or not bool(th.isfinite(theta).all()):
-            raise ValueError(f"theta must be a finite vector of shape ({self.n_params},); got shape "
-                             f"{tuple(theta.shape)}")
-        with th.no_grad():
-            th.nn.utils.vector_to_parameters(theta.to(self.device), self.policy.parameters())
-
-    @property
-    def lagged_gradients(self) -> th.Tensor:
-        """``(M, P)`` the controller's ∇̂_m(θ̂_m) of every learner, a copy."""
-        return self._lagged_gradients.detach().clone()
-
-    def lagged_gradient(self, learner: int) -> th.Tensor:
-        """The controller's ∇̂_m(θ̂_m) of learner m, a copy (sent to a learner that must resync)."""
-        return self._lagged_gradients[learner].detach().cpu().clone()
-
-    @property
-    def anchor_parameters(self) -> th.Tensor:
-        """``(M, P)`` θ̂_m, the parameters at every learner's last upload (known to the controller, which knows
-        θ^k and who uploaded when), a copy."""
-        return self._anchor_parameters.detach().clone()
-
-    def anchor_parameter(self, learner: int) -> th.Tensor:
-        """θ̂_m of learner m, a copy (sent with the lagged gradient to a learner that must resync, when the rule
-        uses the same-sample innovation)."""
-        return self._anchor_parameters[learner].detach().cpu().clone()
 
     # ---------------------------------------------------------------------------------------------- training
     def learn(self: SelfAggregatedPG, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 1,

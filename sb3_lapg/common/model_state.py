@@ -9,10 +9,12 @@ from __future__ import annotations
 from typing import Any
 
 import torch as th
+from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_lapg.common.critics import LocalCritics, critic_settings
 from sb3_lapg.common.env_info import episode_horizon
 from sb3_lapg.common.legacy import FILE_VERSION
+from sb3_lapg.validation import short
 
 
 def rule_hyperparameter(name: str, doc: str = "") -> property:
@@ -36,7 +38,8 @@ def rule_hyperparameter(name: str, doc: str = "") -> property:
 
 
 class ModelState:
-    """Saving, the rule and the critics built from saved values, and the learners' local state (see the module)."""
+    """Loading and saving, the rule and the critics built from saved values, θ and the lazy state as vectors, and
+    the learners' local state (see the module)."""
 
     def _setup_rule(self, loading_trained: bool) -> None:
         """Build the rule from its hyper-parameters. On load, SB3 has put the file's values (with any
@@ -66,6 +69,29 @@ class ModelState:
         settings["horizon"] = self.critic_horizon
         self.critics = LocalCritics(self.n_learners, self.observation_space, gamma=self.gamma,
                                     **settings).to(self.device)
+
+    @classmethod
+    def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto",
+             custom_objects: dict[str, Any] | None = None, print_system_info: bool = False,
+             force_reset: bool = True, **kwargs: Any) -> Any:
+        """SB3's ``load``, refusing a file of the other algorithm class or one that lost its lazy state.
+
+        The rule's hyper-parameters may be replaced as any saved value (``custom_objects={"xi": 0.5}`` or
+        ``xi=0.5``); the rule is built from them, so it decides with the new value.
+        ``env`` may have another number of learners than the model was trained with (to predict or evaluate, e.g.
+        on one env); continuing to train then needs the original learners, which :meth:`learn` checks.
+        """
+        model = super().load(path, env=env, device=device, custom_objects=custom_objects,
+                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
+        if th.isnan(model._lagged_gradients).any():
+            raise ValueError(f"{short(path)} has trained but lacks its lagged gradients (pytorch_variables.pth); "
+                             "it cannot be resumed")
+        if model.rule.uses_anchor and th.isnan(model._anchor_parameters).any():
+            raise ValueError(f"{short(path)} has trained with a rule that tests at θ̂_m ({type(model.rule).__name__}"
+                             f" {model.rule.hyperparameters()}) but lacks the learners' upload points θ̂_m "
+                             "(pytorch_variables.pth); it cannot be resumed")
+        model.rule.check_loaded(short(path))
+        return model
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         """SB3's ``save``; the rule's hyper-parameters are written as plain values beside the rest (readable, and
@@ -158,3 +184,37 @@ class ModelState:
         if self.critics is not None:
             self.critics.load_state_vector(vector[:critic].clone(), member)
         self.rule.load_local_state(vector[critic:], member)
+
+    # ------------------------------------------------------------------------------------------- parameters
+    def parameter_vector(self) -> th.Tensor:
+        """θ as one flat vector (a copy), in the order of the gradients and the ledger."""
+        return th.nn.utils.parameters_to_vector(self.policy.parameters()).detach().clone()
+
+    def set_parameter_vector(self, theta: th.Tensor) -> None:
+        """Set θ from a flat vector (as broadcast by the controller)."""
+        theta = th.as_tensor(theta)
+        if theta.shape != (self.n_params,) or not bool(th.isfinite(theta).all()):
+            raise ValueError(f"theta must be a finite vector of shape ({self.n_params},); got shape "
+                             f"{tuple(theta.shape)}")
+        with th.no_grad():
+            th.nn.utils.vector_to_parameters(theta.to(self.device), self.policy.parameters())
+
+    @property
+    def lagged_gradients(self) -> th.Tensor:
+        """``(M, P)`` the controller's ∇̂_m(θ̂_m) of every learner, a copy."""
+        return self._lagged_gradients.detach().clone()
+
+    def lagged_gradient(self, learner: int) -> th.Tensor:
+        """The controller's ∇̂_m(θ̂_m) of learner m, a copy (sent to a learner that must resync)."""
+        return self._lagged_gradients[learner].detach().cpu().clone()
+
+    @property
+    def anchor_parameters(self) -> th.Tensor:
+        """``(M, P)`` θ̂_m, the parameters at every learner's last upload (known to the controller, which knows
+        θ^k and who uploaded when), a copy."""
+        return self._anchor_parameters.detach().clone()
+
+    def anchor_parameter(self, learner: int) -> th.Tensor:
+        """θ̂_m of learner m, a copy (sent with the lagged gradient to a learner that must resync, when the rule
+        uses the same-sample innovation)."""
+        return self._anchor_parameters[learner].detach().cpu().clone()
