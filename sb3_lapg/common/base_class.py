@@ -46,6 +46,7 @@ from sb3_lapg.common.estimators import (
     steps_in_episode,
 )
 from sb3_lapg.common.estimators import importance_weights as weights_at_anchor
+from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.common.layout import SETTINGS, LearnerLayout, resolve_layout
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
@@ -53,6 +54,7 @@ from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
 from sb3_lapg.common.rules import CommunicationRule, Decision
+from sb3_lapg.common.train_mode import check_train_mode_layers, gradient_mode, update_running_statistics
 from sb3_lapg.validation import check_choice, check_int, check_real, short
 
 SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
@@ -278,6 +280,7 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
                 stacklevel=find_user_stacklevel(),
             )
         super()._setup_model()
+        check_train_mode_layers(self.policy, self.per_episode_gradients)
         self.n_learners = self.layout.n_learners
         self._setting = (ParallelSetting(self.layout) if self.layout.setting == "parallel"
                          else MultiAgentSetting(self.layout, self.policy))
@@ -634,6 +637,7 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
                                             self.estimator, per_episode=self.per_episode_gradients,
                                             baseline=applied, state_values=values, importance=anchors is not None)
         fresh, estimated_sigma2 = self._learner_gradients(batch)
+        update_running_statistics(self.policy, batch.observations)  # batch-norm layers, once per iteration
         reference = None if anchors is None else self.same_sample_gradients(batch, anchors)
         if kind == "critic":
             self._fit_critics(inputs)
@@ -704,7 +708,7 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
 
         obs = {k: rows(v) for k, v in buffer.observations.items()} if isinstance(buffer.observations, dict) \
             else rows(buffer.observations)
-        with th.no_grad():
+        with th.no_grad(), gradient_mode(self.policy):  # a log must not move batch-norm statistics
             entropy = self.policy.get_distribution(obs_as_tensor(obs, self.device)).entropy()
         if entropy is None:  # no closed form (e.g. a squashed Gaussian)
             return
@@ -796,7 +800,8 @@ class AggregatedPolicyGradient(OnPolicyAlgorithm):
             observations = preprocess_groups(self.policy, observations)
 
         def log_prob(theta: dict[str, th.Tensor], obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-            return functional_call(log_prob_module, {f"policy.{n}": p for n, p in theta.items()}, (obs, actions))
+            with gradient_mode(self.policy):  # each group's own batch statistics, no dropout (common/train_mode.py)
+                return functional_call(log_prob_module, {f"policy.{n}": p for n, p in theta.items()}, (obs, actions))
 
         return log_prob, observations
 
@@ -1034,20 +1039,6 @@ def baseline_kind(baseline: bool | str) -> str:
         raise ValueError(f"baseline={short(baseline)} is invalid: allowed values are True, False, "
                          f"{', '.join(repr(b) for b in BASELINES)}")
     return baseline
-
-
-def episode_horizon(env: VecEnv | None, default: int) -> int:
-    """The episode length cap of the env's sub-envs when it says (Gymnasium's ``spec.max_episode_steps``, a
-    PettingZoo-style ``max_cycles``), else ``default``: the scale of the critics' time feature."""
-    if env is not None:
-        for name, read in (("spec", lambda v: getattr(v, "max_episode_steps", None)), ("max_cycles", lambda v: v)):
-            try:
-                value = read(env.get_attr(name, indices=[0])[0])
-            except (AttributeError, TypeError, IndexError):
-                continue
-            if isinstance(value, (int, np.integer)) and 0 < value <= MAX_N_STEPS:
-                return int(value)
-    return int(default)
 
 
 def _pettingzoo_conversion(env: Any) -> str | None:

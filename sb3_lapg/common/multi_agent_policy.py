@@ -20,6 +20,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_lapg.common.policies import legacy_net_arch
 from sb3_lapg.common.stacked import StackedMLP, member_indices, weighted_layer_gradients
 from sb3_lapg.validation import check_bool, check_int, check_real, short
 
@@ -310,6 +311,7 @@ def convert_legacy_state_dict(state_dict: Mapping[str, th.Tensor]) -> dict[str, 
 
 
 def _hidden_widths(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
+    net_arch = legacy_net_arch(net_arch)
     if net_arch is None:
         return [64, 64]
     if isinstance(net_arch, dict):

@@ -7,6 +7,7 @@ parameters. ``MlpPolicy``, ``CnnPolicy`` and ``MultiInputPolicy`` differ only in
 
 from __future__ import annotations
 
+import warnings
 from functools import partial
 from typing import Any
 
@@ -33,8 +34,26 @@ MAX_LAYER_WIDTH = 65_536
 MAX_LAYERS = 64
 
 
+def legacy_net_arch(net_arch: Any) -> Any:
+    """SB3's pre-1.8 ``[dict(pi=..., vf=...)]`` as ``dict(pi=..., vf=...)``, with the deprecation warning SB3's
+    ``ActorCriticPolicy`` gives for it (the same words, so that filters written for SB3 apply); else unchanged."""
+    if isinstance(net_arch, list) and len(net_arch) > 0 and isinstance(net_arch[0], dict):
+        warnings.warn(
+            "As shared layers in the mlp_extractor are removed since SB3 v1.8.0, "
+            "you should now pass directly a dictionary and not a list "
+            "(net_arch=dict(pi=..., vf=...) instead of net_arch=[dict(pi=..., vf=...)])",
+            stacklevel=3,
+        )
+        if len(net_arch) > 1:  # SB3 drops the rest silently; here it would be a misread architecture
+            raise ValueError(f"net_arch={short(net_arch)} is invalid: the legacy form is a list of one dict, "
+                             "[dict(pi=[...], vf=[...])]")
+        return net_arch[0]
+    return net_arch
+
+
 def actor_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
     """The actor's hidden layers from SB3-style ``net_arch`` (a list, or a dict with ``pi``; there is no critic)."""
+    net_arch = legacy_net_arch(net_arch)
     if net_arch is None:
         return [64, 64]
     if isinstance(net_arch, dict):
@@ -128,7 +147,12 @@ class ActorPolicy(BasePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
+        # lr_schedule and the optimizer: what BasePolicy.load needs to call the constructor again (as SB3's
+        # ActorCriticPolicy gives them; the schedule is a placeholder, the loaded optimizer is not stepped)
         data.update(
+            lr_schedule=self._dummy_schedule,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             ortho_init=self.ortho_init,
