@@ -1,0 +1,15 @@
+"""Why a ported SB3 test is skipped or changed: each reason names the documented difference, by its row in the
+compatibility table of docs/api.md ("SB3 compatibility")."""
+
+_TABLE = "docs/api.md, SB3 compatibility"
+
+GSDE = (f"gSDE (use_sde=True) is not supported by LAPG/DistPG: the estimators need a state-independent "
+        f"distribution ({_TABLE}: gSDE)")
+CLIP_RANGE = f"clip_range is PPO's; LAPG/DistPG have no clipped objective ({_TABLE}: PPO/A2C-only options)"
+N_ENVS = (f"LAPG/DistPG's learners are the sub-envs: learn() on an env with another number of sub-envs is refused "
+          f"({_TABLE}: set_env / load with another number of envs)")
+SQUASH = f"squash_output is not supported by the actor-only policies ({_TABLE}: squash_output)"
+SHARED_EXTRACTOR = (f"the actor-only policies have one features extractor and no critic, so nothing to share or not "
+                    f"share ({_TABLE}: share_features_extractor)")
+ENV_ID_ENVS = (f"given an env id, LAPG/DistPG make 5 sub-envs (learners), not 1 ({_TABLE}: env id)")
+NO_CRITIC = f"the policies have no value network ({_TABLE}: value function)"
