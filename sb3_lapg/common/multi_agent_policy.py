@@ -315,9 +315,9 @@ def _hidden_widths(net_arch: list[int] | dict[str, list[int]] | None) -> list[in
     if net_arch is None:
         return [64, 64]
     if isinstance(net_arch, dict):
-        if set(net_arch) - {"pi", "vf"} or "pi" not in net_arch:
+        if set(net_arch) - {"pi", "vf"}:
             raise ValueError(f"net_arch={short(net_arch)} is invalid: give a list of widths or dict(pi=[...])")
-        net_arch = net_arch["pi"]  # an actor-only policy: "vf" (a critic's widths) has nothing to size
+        net_arch = net_arch.get("pi", [])  # actor-only: "vf" (a critic's widths) has nothing to size; no "pi": none
     if not isinstance(net_arch, (list, tuple)):
         raise ValueError(f"net_arch={short(net_arch)} is invalid: it must be a list of layer widths")
     return [check_int(f"net_arch[{i}]", w, 1) for i, w in enumerate(net_arch)]

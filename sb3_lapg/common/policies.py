@@ -57,10 +57,9 @@ def actor_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[in
     if net_arch is None:
         return [64, 64]
     if isinstance(net_arch, dict):
-        extra = set(net_arch) - {"pi", "vf"}
-        if extra or "pi" not in net_arch:
+        if set(net_arch) - {"pi", "vf"}:
             raise ValueError(f"net_arch={short(net_arch)} is invalid: give a list of layer widths or dict(pi=[...])")
-        net_arch = net_arch["pi"]
+        net_arch = net_arch.get("pi", [])  # as SB3's MlpExtractor: no "pi", no hidden layer
     if not isinstance(net_arch, (list, tuple)) or len(net_arch) > MAX_LAYERS or not all(
         isinstance(w, (int, np.integer)) and not isinstance(w, bool) and 1 <= w <= MAX_LAYER_WIDTH for w in net_arch
     ):
@@ -80,7 +79,8 @@ class ActorPolicy(BasePolicy):
     :param action_space: action space.
     :param lr_schedule: learning-rate schedule (for the optimizer).
     :param net_arch: hidden layers of the actor, a list such as ``[64, 64]`` (``dict(pi=[...])`` is accepted; a
-        ``vf`` entry is ignored, since there is no critic).
+        ``vf`` entry is ignored, since there is no critic; without ``pi`` there is no hidden layer, as in SB3; SB3's
+        legacy ``[dict(...)]`` is accepted with SB3's deprecation warning).
     :param activation_fn: activation function.
     :param ortho_init: SB3's orthogonal initialisation (gain √2 for the hidden layers, 0.01 for the action head).
     :param use_sde: must be False (gSDE is not supported by the estimators).

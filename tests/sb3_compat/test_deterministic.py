@@ -1,33 +1,27 @@
+# Ported from Stable-Baselines3 2.9.2 (tests/test_deterministic.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
+# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
+# marked "sb3-lapg:".
 import numpy as np
 import pytest
 
-from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
-from stable_baselines3.common.noise import NormalActionNoise
+from sb3_lapg import LAPG, DistPG
 
 N_STEPS_TRAINING = 500
 SEED = 0
 
 
-@pytest.mark.parametrize("algo", [A2C, DQN, PPO, SAC, TD3])
+@pytest.mark.parametrize("algo", [LAPG, DistPG])
 def test_deterministic_training_common(algo):
     results = [[], []]
     rewards = [[], []]
     # Smaller network
     kwargs = {"policy_kwargs": dict(net_arch=[64])}
     env_id = "Pendulum-v1"
-    if algo in [TD3, SAC]:
-        kwargs.update(
-            {"action_noise": NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)), "learning_starts": 100, "train_freq": 4}
-        )
-    else:
-        if algo == DQN:
-            env_id = "CartPole-v1"
-            kwargs.update({"learning_starts": 100, "target_update_interval": 100})
-        elif algo == PPO:
-            kwargs.update({"n_steps": 64, "n_epochs": 4})
+    kwargs.update({"n_steps": 50})  # sb3-lapg: as PPO's n_steps=64, several iterations in N_STEPS_TRAINING (5 envs)
 
     for i in range(2):
-        model = algo("MlpPolicy", env_id, seed=SEED, **kwargs)
+        # sb3-lapg: n_envs=1, A2C's one env (an env id gives LAPG 5 learners, differences.ENV_ID_ENVS)
+        model = algo("MlpPolicy", env_id, seed=SEED, n_envs=1, **kwargs)
         model.learn(N_STEPS_TRAINING)
         env = model.get_env()
         obs = env.reset()

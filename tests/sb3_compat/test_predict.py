@@ -1,22 +1,19 @@
+# Ported from Stable-Baselines3 2.9.2 (tests/test_predict.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
+# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
+# marked "sb3-lapg:".
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
 
-from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
+from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-MODEL_LIST = [
-    PPO,
-    A2C,
-    TD3,
-    SAC,
-    DQN,
-]
+MODEL_LIST = [LAPG, DistPG]
 
 
 class SubClassedBox(spaces.Box):
@@ -46,13 +43,9 @@ def test_env(env_cls):
 @pytest.mark.parametrize("model_class", MODEL_LIST)
 def test_auto_wrap(model_class):
     """Test auto wrapping of env into a VecEnv."""
-    # Use different environment for DQN
-    if model_class is DQN:
-        env_id = "CartPole-v1"
-    else:
-        env_id = "Pendulum-v1"
+    env_id = "Pendulum-v1"
     env = gym.make(env_id)
-    model = model_class("MlpPolicy", env)
+    model = model_class("MlpPolicy", env, n_steps=100)  # sb3-lapg: one iteration of learn(100), as A2C's
     model.learn(100)
 
 
@@ -62,12 +55,6 @@ def test_auto_wrap(model_class):
 def test_predict(model_class, env_id, device):
     if device == "cuda" and not th.cuda.is_available():
         pytest.skip("CUDA not available")
-
-    if env_id == "CartPole-v1":
-        if model_class in [SAC, TD3]:
-            return
-    elif model_class in [DQN]:
-        return
 
     # Test detection of different shapes by the predict method
     model = model_class("MlpPolicy", env_id, device=device)
@@ -88,39 +75,20 @@ def test_predict(model_class, env_id, device):
     assert isinstance(action, np.ndarray)
     assert action.shape[0] == vec_env_obs.shape[0]
 
-    # Special case for DQN to check the epsilon greedy exploration
-    if model_class == DQN:
-        model.exploration_rate = 1.0
-        action, _ = model.predict(obs, deterministic=False)
-        assert action.shape == env.action_space.shape
-        assert env.action_space.contains(action)
 
-        action, _ = model.predict(vec_env_obs, deterministic=False)
-        assert action.shape[0] == vec_env_obs.shape[0]
-
-
-def test_dqn_epsilon_greedy():
-    env = IdentityEnv(2)
-    model = DQN("MlpPolicy", env)
-    model.exploration_rate = 1.0
-    obs, _ = env.reset()
-    # is vectorized should not crash with discrete obs
-    action, _ = model.predict(obs, deterministic=False)
-    assert env.action_space.contains(action)
-
-
-@pytest.mark.parametrize("model_class", [A2C, SAC, PPO, TD3])
+@pytest.mark.parametrize("model_class", MODEL_LIST)
 def test_subclassed_space_env(model_class):
     env = CustomSubClassedSpaceEnv()
-    model = model_class("MlpPolicy", env, policy_kwargs=dict(net_arch=[32]))
+    model = model_class("MlpPolicy", env, policy_kwargs=dict(net_arch=[32]), n_steps=100)
     model.learn(300)
     obs, _ = env.reset()
     env.step(model.predict(obs))
 
 
-def test_mixing_gym_vecenv_api():
+@pytest.mark.parametrize("model_class", MODEL_LIST)
+def test_mixing_gym_vecenv_api(model_class):
     env = gym.make("CartPole-v1")
-    model = PPO("MlpPolicy", env)
+    model = model_class("MlpPolicy", env)
     # Reset return a tuple (obs, info)
     wrong_obs = env.reset()
     with pytest.raises(ValueError, match=r"mixing Gym API"):

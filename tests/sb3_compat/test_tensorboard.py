@@ -1,17 +1,18 @@
+# Ported from Stable-Baselines3 2.9.2 (tests/test_tensorboard.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
+# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
+# marked "sb3-lapg:".
 import os
 
 import pytest
 
-from stable_baselines3 import A2C, PPO, SAC, TD3
+from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import HParam
 from stable_baselines3.common.utils import get_latest_run_id
 
 MODEL_DICT = {
-    "a2c": (A2C, "CartPole-v1"),
-    "ppo": (PPO, "CartPole-v1"),
-    "sac": (SAC, "Pendulum-v1"),
-    "td3": (TD3, "Pendulum-v1"),
+    "lapg": (LAPG, "CartPole-v1"),
+    "distpg": (DistPG, "Pendulum-v1"),
 }
 
 N_STEPS = 100
@@ -50,19 +51,15 @@ def test_tensorboard(tmp_path, model_name):
     # Skip if no tensorboard installed
     pytest.importorskip("tensorboard")
 
-    logname = model_name.upper()
+    logname = algo_name = MODEL_DICT[model_name][0].__name__  # sb3-lapg: the run is named after the class
     algo, env_id = MODEL_DICT[model_name]
-    kwargs = {}
-    if model_name == "ppo":
-        kwargs["n_steps"] = 64
-    elif model_name in {"sac", "td3"}:
-        kwargs["train_freq"] = 2
+    kwargs = {"n_steps": 16}  # sb3-lapg: as PPO's n_steps=64 (5 envs)
     model = algo("MlpPolicy", env_id, verbose=1, tensorboard_log=tmp_path, **kwargs)
     model.learn(N_STEPS, callback=HParamCallback())
     model.learn(N_STEPS, reset_num_timesteps=False)
 
-    assert os.path.isdir(tmp_path / str(logname + "_1"))
-    assert not os.path.isdir(tmp_path / str(logname + "_2"))
+    assert os.path.isdir(tmp_path / str(algo_name + "_1"))
+    assert not os.path.isdir(tmp_path / str(algo_name + "_2"))
 
     logname = "tb_multiple_runs_" + model_name
     model.learn(N_STEPS, tb_log_name=logname)
