@@ -1,3 +1,6 @@
+# Ported from Stable-Baselines3 2.9.2 (tests/test_callbacks.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
+# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
+# marked "sb3-lapg:".
 import os
 import shutil
 
@@ -6,7 +9,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3, HerReplayBuffer
+from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
@@ -19,18 +22,15 @@ from stable_baselines3.common.callbacks import (
     StopTrainingOnRewardThreshold,
 )
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.envs import BitFlippingEnv, IdentityEnv
+from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 
 def select_env(model_class) -> str:
-    if model_class is DQN:
-        return "CartPole-v1"
-    else:
-        return "Pendulum-v1"
+    return "Pendulum-v1"  # sb3-lapg: DQN's CartPole branch dropped
 
 
-@pytest.mark.parametrize("model_class", [A2C, PPO, SAC, TD3, DQN, DDPG])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 def test_callbacks(tmp_path, model_class):
     log_folder = tmp_path / "logs/callbacks/"
 
@@ -38,11 +38,9 @@ def test_callbacks(tmp_path, model_class):
     env_id = select_env(model_class)
     # Create RL model
     # Small network for fast test
-    kwargs = {}
-    if model_class == PPO:
-        kwargs = dict(n_epochs=1, n_steps=256)
-    elif model_class in [SAC, TD3, DQN, DDPG]:
-        kwargs = dict(train_freq=8, learning_starts=80)
+    # sb3-lapg: one env as A2C's (n_calls == num_timesteps below; an env id gives LAPG 5 learners,
+    # differences.ENV_ID_ENVS), and short iterations
+    kwargs = dict(n_steps=32, n_envs=1)
 
     model = model_class("MlpPolicy", env_id, policy_kwargs=dict(net_arch=[8]), **kwargs)
 
@@ -94,13 +92,13 @@ def test_callbacks(tmp_path, model_class):
     model.learn(128, callback=lambda _locals, _globals: True)
 
     # Testing models that support multiple envs
-    if model_class in [A2C, PPO]:
+    if model_class in [LAPG, DistPG]:
         max_episodes = 1
         n_envs = 2
         # Force Pendulum-v1 to have a timelimit of 100 timesteps
         max_episode_length = 100
         envs = make_vec_env(env_id, n_envs=n_envs, seed=0, env_kwargs=dict(max_episode_steps=max_episode_length))
-        kwargs = dict(n_epochs=1, n_steps=256) if model_class == PPO else {}
+        kwargs = {}
         model = model_class("MlpPolicy", envs, policy_kwargs=dict(net_arch=[]), **kwargs)
 
         callback_max_episodes = StopTrainingOnMaxEpisodes(max_episodes=max_episodes, verbose=1)
@@ -123,7 +121,7 @@ def test_eval_callback_vec_env():
     n_eval_envs = 3
     train_env = IdentityEnv()
     eval_env = DummyVecEnv([lambda: IdentityEnv()] * n_eval_envs)
-    model = A2C("MlpPolicy", train_env, seed=0)
+    model = LAPG("MlpPolicy", train_env, seed=0, n_steps=100)  # sb3-lapg: 100 steps, IdentityEnv's episode
 
     eval_callback = EvalCallback(
         eval_env,
@@ -146,15 +144,8 @@ class AlwaysFailCallback(BaseCallback):
 @pytest.mark.parametrize(
     "model_class,model_kwargs",
     [
-        (A2C, dict(n_steps=1, stats_window_size=1)),
-        (
-            SAC,
-            dict(
-                learning_starts=1,
-                buffer_size=1,
-                batch_size=1,
-            ),
-        ),
+        (LAPG, dict(n_steps=1, stats_window_size=1)),
+        (DistPG, dict(n_steps=1, stats_window_size=1)),
     ],
 )
 @pytest.mark.parametrize("callback_false_value", [False, np.bool_(0), th.tensor(0, dtype=th.bool)])
@@ -168,43 +159,21 @@ def test_callbacks_can_cancel_runs(model_class, model_kwargs, callback_false_val
     assert alwaysfailcallback.n_calls == 1
 
 
-def test_eval_success_logging(tmp_path):
-    n_bits = 2
-    n_envs = 2
-    env = BitFlippingEnv(n_bits=n_bits)
-    eval_env = DummyVecEnv([lambda: BitFlippingEnv(n_bits=n_bits)] * n_envs)
-    eval_callback = EvalCallback(
-        eval_env,
-        eval_freq=250,
-        log_path=tmp_path,
-        warn=False,
-    )
-    model = DQN(
-        "MultiInputPolicy",
-        env,
-        replay_buffer_class=HerReplayBuffer,
-        learning_starts=100,
-        seed=0,
-    )
-    model.learn(500, callback=eval_callback)
-    assert len(eval_callback._is_success_buffer) > 0
-    # More than 50% success rate
-    assert np.mean(eval_callback._is_success_buffer) > 0.5
-
-
 def test_eval_callback_logs_are_written_with_the_correct_timestep(tmp_path):
     # Skip if no tensorboard installed
     pytest.importorskip("tensorboard")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    env_id = select_env(DQN)
-    model = DQN(
+    env_id = "CartPole-v1"
+    model = LAPG(
         "MlpPolicy",
         env_id,
         policy_kwargs=dict(net_arch=[32]),
         tensorboard_log=tmp_path,
         verbose=1,
         seed=1,
+        n_steps=100,
+        n_envs=1,  # sb3-lapg: DQN's one env (differences.ENV_ID_ENVS)
     )
 
     eval_env = gym.make(env_id)
@@ -212,7 +181,7 @@ def test_eval_callback_logs_are_written_with_the_correct_timestep(tmp_path):
     eval_callback = EvalCallback(eval_env, eval_freq=eval_freq, warn=False)
     model.learn(500, callback=eval_callback)
 
-    acc = EventAccumulator(str(tmp_path / "DQN_1"))
+    acc = EventAccumulator(str(tmp_path / "LAPG_1"))
     acc.Reload()
     for event in acc.scalars.Items("eval/mean_reward"):
         assert event.step % eval_freq == 0
@@ -225,7 +194,7 @@ def test_eval_friendly_error():
     eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
     _ = train_env.reset()
     original_obs = train_env.get_original_obs()
-    model = A2C("MlpPolicy", train_env, n_steps=50, seed=0)
+    model = LAPG("MlpPolicy", train_env, n_steps=50, seed=0)
 
     eval_callback = EvalCallback(
         eval_env,
@@ -263,15 +232,15 @@ def test_checkpoint_additional_info(tmp_path):
         verbose=2,
     )
 
-    model = DQN("MlpPolicy", env, learning_starts=100, buffer_size=500, seed=0)
+    model = LAPG("MlpPolicy", env, n_steps=200, seed=0)
     model.learn(200, callback=checkpoint_callback)
 
     assert os.path.exists(checkpoint_dir / "rl_model_200_steps.zip")
-    assert os.path.exists(checkpoint_dir / "rl_model_replay_buffer_200_steps.pkl")
+    # sb3-lapg: no replay buffer, so none is saved
+    assert not os.path.exists(checkpoint_dir / "rl_model_replay_buffer_200_steps.pkl")
     assert os.path.exists(checkpoint_dir / "rl_model_vecnormalize_200_steps.pkl")
     # Check that checkpoints can be properly loaded
-    model = DQN.load(checkpoint_dir / "rl_model_200_steps.zip")
-    model.load_replay_buffer(checkpoint_dir / "rl_model_replay_buffer_200_steps.pkl")
+    model = LAPG.load(checkpoint_dir / "rl_model_200_steps.zip")
     VecNormalize.load(checkpoint_dir / "rl_model_vecnormalize_200_steps.pkl", dummy_vec_env)
 
 
@@ -297,5 +266,5 @@ def test_eval_callback_chaining(tmp_path):
         warn=False,
     )
 
-    model = PPO("MlpPolicy", "Pendulum-v1", n_steps=64, n_epochs=1)
+    model = LAPG("MlpPolicy", "Pendulum-v1", n_steps=64)
     model.learn(64, callback=eval_callback)
