@@ -1,3 +1,6 @@
+# Ported from Stable-Baselines3 2.9.2 (tests/test_spaces.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
+# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
+# marked "sb3-lapg:".
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -6,7 +9,7 @@ import pytest
 from gymnasium import spaces
 from gymnasium.spaces.space import Space
 
-from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
+from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -67,17 +70,13 @@ def test_env(env):
     check_env(env, skip_render_check=True)
 
 
-@pytest.mark.parametrize("model_class", [SAC, TD3, DQN])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])  # sb3-lapg: the observation spaces, on LAPG/DistPG
 @pytest.mark.parametrize("env", [DummyMultiDiscreteSpace([4, 3]), DummyMultiBinary(8), DummyMultiBinary((3, 2))])
 def test_identity_spaces(model_class, env):
     """
     Additional tests for DQ/SAC/TD3 to check observation space support
     for MultiDiscrete and MultiBinary.
     """
-    # DQN only support discrete actions
-    if model_class == DQN:
-        env.action_space = spaces.Discrete(4)
-
     env = gym.wrappers.TimeLimit(env, max_episode_steps=100)
 
     model = model_class("MlpPolicy", env, gamma=0.5, seed=1, policy_kwargs=dict(net_arch=[64]))
@@ -86,19 +85,12 @@ def test_identity_spaces(model_class, env):
     evaluate_policy(model, env, n_eval_episodes=5, warn=False)
 
 
-@pytest.mark.parametrize("model_class", [A2C, DDPG, DQN, PPO, SAC, TD3])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize("env", ["Pendulum-v1", "CartPole-v1", DummyMultidimensionalAction()])
 def test_action_spaces(model_class, env):
     kwargs = {}
-    if model_class in [SAC, DDPG, TD3]:
-        supported_action_space = env == "Pendulum-v1" or isinstance(env, DummyMultidimensionalAction)
-        kwargs["learning_starts"] = 2
-        kwargs["train_freq"] = 32
-    elif model_class == DQN:
-        supported_action_space = env == "CartPole-v1"
-    elif model_class in [A2C, PPO]:
-        supported_action_space = True
-        kwargs["n_steps"] = 64
+    supported_action_space = True
+    kwargs["n_steps"] = 64
 
     if supported_action_space:
         model = model_class("MlpPolicy", env, **kwargs)
@@ -109,31 +101,16 @@ def test_action_spaces(model_class, env):
             model_class("MlpPolicy", env)
 
 
-def test_sde_multi_dim():
-    SAC(
-        "MlpPolicy",
-        DummyMultidimensionalAction(),
-        learning_starts=10,
-        use_sde=True,
-        sde_sample_freq=2,
-        use_sde_at_warmup=True,
-    ).learn(20)
-
-
-@pytest.mark.parametrize("model_class", [A2C, PPO, DQN])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize("env", ["Taxi-v3"])
 def test_discrete_obs_space(model_class, env):
 
     env = _make_env_safe(env, n_envs=2, seed=0)
-    kwargs = {}
-    if model_class == DQN:
-        kwargs = dict(buffer_size=1000, learning_starts=100)
-    else:
-        kwargs = dict(n_steps=256)
+    kwargs = dict(n_steps=256)
     model_class("MlpPolicy", env, **kwargs).learn(256)
 
 
-@pytest.mark.parametrize("model_class", [SAC, TD3, PPO, DDPG, A2C])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize(
     "obs_space",
     [
@@ -158,10 +135,7 @@ def test_float64_action_space(model_class, obs_space, action_space):
     else:
         policy = "MlpPolicy"
 
-    if model_class in [PPO, A2C]:
-        kwargs = dict(n_steps=64, policy_kwargs=dict(net_arch=[12]))
-    else:
-        kwargs = dict(learning_starts=60, policy_kwargs=dict(net_arch=[12]))
+    kwargs = dict(n_steps=64, policy_kwargs=dict(net_arch=[12]))
 
     model = model_class(policy, env, **kwargs)
     model.learn(64)
@@ -170,10 +144,11 @@ def test_float64_action_space(model_class, obs_space, action_space):
     assert action.dtype == env.action_space.dtype
 
 
-def test_multidim_binary_not_supported():
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
+def test_multidim_binary_not_supported(model_class):
     env = DummyEnv(BOX_SPACE_FLOAT32, spaces.MultiBinary([2, 3]))
     with pytest.raises(AssertionError, match=r"Multi-dimensional MultiBinary\(.*\) action space is not supported"):
-        A2C("MlpPolicy", env)
+        model_class("MlpPolicy", env)
 
 
 def _make_env_safe(env_id, **kwargs):
