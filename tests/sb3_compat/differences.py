@@ -13,3 +13,5 @@ SHARED_EXTRACTOR = (f"the actor-only policies have one features extractor and no
                     f"share ({_TABLE}: share_features_extractor)")
 ENV_ID_ENVS = (f"given an env id, LAPG/DistPG make 5 sub-envs (learners), not 1 ({_TABLE}: env id)")
 NO_CRITIC = f"the policies have no value network ({_TABLE}: value function)"
+PPO_A2C_OPTIONS = (f"the test is about PPO's mini-batches / advantage normalisation, options LAPG/DistPG do not have "
+                   f"({_TABLE}: PPO/A2C-only options)")

@@ -1,18 +1,29 @@
+# Ported from Stable-Baselines3 2.9.2, tests/test_cnn.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 import os
-from copy import deepcopy
 
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-
-from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
+from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.envs import FakeImageEnv
 from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
-from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize, VecTransposeImage, is_vecenv_wrapped
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    VecFrameStack,
+    VecNormalize,
+    VecTransposeImage,
+    is_vecenv_wrapped,
+)
+
+# sb3-lapg: the off-policy algorithms are not ported; their names stay, as no class, so that SB3's
+# branches on them read for LAPG/DistPG as they read for A2C/PPO
+DQN = SAC = TD3 = DDPG = None
 
 
-@pytest.mark.parametrize("model_class", [A2C, PPO, SAC, TD3, DQN])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize("share_features_extractor", [True, False])
 def test_cnn(tmp_path, model_class, share_features_extractor):
     SAVE_NAME = "cnn_model.zip"
@@ -20,7 +31,7 @@ def test_cnn(tmp_path, model_class, share_features_extractor):
     # Atari after preprocessing: 84x84x1, here we are using lower resolution
     # to check that the network handle it automatically
     env = FakeImageEnv(screen_height=40, screen_width=40, n_channels=1, discrete=model_class not in {SAC, TD3})
-    if model_class in {A2C, PPO}:
+    if model_class in {LAPG, DistPG}:
         kwargs = dict(
             n_steps=64,
             policy_kwargs=dict(
@@ -67,7 +78,7 @@ def test_cnn(tmp_path, model_class, share_features_extractor):
     os.remove(str(tmp_path / SAVE_NAME))
 
 
-@pytest.mark.parametrize("model_class", [A2C])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 def test_vec_transpose_skip(tmp_path, model_class):
     # Fake grayscale with frameskip
     env = FakeImageEnv(
@@ -127,124 +138,6 @@ def check_td3_feature_extractor_differ(model):
             assert not th.allclose(actor_param, critic_param), key
 
 
-@pytest.mark.parametrize("model_class", [SAC, TD3, DQN])
-@pytest.mark.parametrize("share_features_extractor", [True, False])
-def test_features_extractor_target_net(model_class, share_features_extractor):
-    if model_class == DQN and share_features_extractor:
-        pytest.skip()
-
-    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=model_class not in {SAC, TD3})
-    # Avoid memory error when using replay buffer
-    # Reduce the size of the features
-    kwargs = dict(
-        buffer_size=100,
-        learning_starts=50,
-        policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8)),
-        learning_rate=1e-3,
-    )
-    if model_class != DQN:
-        kwargs["policy_kwargs"]["share_features_extractor"] = share_features_extractor
-    else:
-        kwargs["target_update_interval"] = 10
-
-    # No delay for TD3 (changes when the actor and polyak update take place)
-    if model_class == TD3:
-        kwargs["policy_delay"] = 1
-
-    model = model_class("CnnPolicy", env, seed=0, **kwargs)
-
-    patch_dqn_names_(model)
-
-    if share_features_extractor:
-        # Check that the objects are the same and not just copied
-        assert id(model.policy.actor.features_extractor) == id(model.policy.critic.features_extractor)
-        if model_class == TD3:
-            assert id(model.policy.actor_target.features_extractor) == id(model.policy.critic_target.features_extractor)
-        # Actor and critic features extractor should be the same
-        td3_features_extractor_check = check_td3_feature_extractor_match
-    else:
-        # Actor and critic features extractor should differ same
-        td3_features_extractor_check = check_td3_feature_extractor_differ
-        # Check that the object differ
-        if model_class != DQN:
-            assert id(model.policy.actor.features_extractor) != id(model.policy.critic.features_extractor)
-
-        if model_class == TD3:
-            assert id(model.policy.actor_target.features_extractor) != id(model.policy.critic_target.features_extractor)
-
-    # Critic and target should be equal at the beginning of training
-    params_should_match(model.critic.parameters(), model.critic_target.parameters())
-
-    # TD3 has also a target actor net
-    if model_class == TD3:
-        params_should_match(model.actor.parameters(), model.actor_target.parameters())
-
-    model.learn(100)
-
-    # Critic and target should differ
-    params_should_differ(model.critic.parameters(), model.critic_target.parameters())
-
-    if model_class == TD3:
-        params_should_differ(model.actor.parameters(), model.actor_target.parameters())
-        td3_features_extractor_check(model)
-
-    # Re-initialize and collect some random data (without doing gradient steps,
-    # since 10 < learning_starts = 100)
-    model = model_class("CnnPolicy", env, seed=0, **kwargs).learn(10)
-
-    patch_dqn_names_(model)
-
-    original_param = deepcopy(list(model.critic.parameters()))
-    original_target_param = deepcopy(list(model.critic_target.parameters()))
-    if model_class == TD3:
-        original_actor_target_param = deepcopy(list(model.actor_target.parameters()))
-
-    # Deactivate copy to target
-    model.tau = 0.0
-    model.train(gradient_steps=1)
-
-    # Target should be the same
-    params_should_match(original_target_param, model.critic_target.parameters())
-
-    if model_class == TD3:
-        params_should_match(original_actor_target_param, model.actor_target.parameters())
-        td3_features_extractor_check(model)
-
-    # not the same for critic net (updated by gradient descent)
-    params_should_differ(original_param, model.critic.parameters())
-
-    # Update the reference as it should not change in the next step
-    original_param = deepcopy(list(model.critic.parameters()))
-
-    if model_class == TD3:
-        original_actor_param = deepcopy(list(model.actor.parameters()))
-
-    # Deactivate learning rate
-    model.lr_schedule = lambda _: 0.0
-    # Re-activate polyak update
-    model.tau = 0.01
-    # Special case for DQN: target net is updated in the `collect_rollouts()`
-    # not the `train()` method
-    if model_class == DQN:
-        model.target_update_interval = 1
-        model._on_step()
-
-    model.train(gradient_steps=1)
-
-    # Target should have changed now (due to polyak update)
-    params_should_differ(original_target_param, model.critic_target.parameters())
-
-    # Critic should be the same
-    params_should_match(original_param, model.critic.parameters())
-
-    if model_class == TD3:
-        params_should_differ(original_actor_target_param, model.actor_target.parameters())
-
-        params_should_match(original_actor_param, model.actor.parameters())
-
-        td3_features_extractor_check(model)
-
-
 def test_channel_first_env(tmp_path):
     # test_cnn uses environment with HxWxC setup that is transposed, but we
     # also want to work with CxHxW envs directly without transposing wrapper.
@@ -255,7 +148,7 @@ def test_channel_first_env(tmp_path):
     # it will raise an error of negative dimension sizes while creating convolutions
     env = FakeImageEnv(screen_height=40, screen_width=40, n_channels=1, discrete=True, channel_first=True)
 
-    model = A2C("CnnPolicy", env, n_steps=100).learn(250)
+    model = LAPG("CnnPolicy", env, n_steps=100).learn(250)
 
     assert not is_vecenv_wrapped(model.get_env(), VecTransposeImage)
 
@@ -266,7 +159,7 @@ def test_channel_first_env(tmp_path):
     model.save(tmp_path / SAVE_NAME)
     del model
 
-    model = A2C.load(tmp_path / SAVE_NAME)
+    model = LAPG.load(tmp_path / SAVE_NAME)
 
     # Check that the prediction is the same
     assert np.allclose(action, model.predict(obs, deterministic=True)[0])
@@ -324,7 +217,7 @@ def test_image_space_checks():
         assert not is_image_space_channels_first(channel_mid_space)
 
 
-@pytest.mark.parametrize("model_class", [A2C, PPO, DQN, SAC, TD3])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize("normalize_images", [True, False])
 def test_image_like_input(model_class, normalize_images):
     """
@@ -352,7 +245,7 @@ def test_image_like_input(model_class, normalize_images):
         seed=1,
     )
 
-    if model_class in {A2C, PPO}:
+    if model_class in {LAPG, DistPG}:
         kwargs.update(dict(n_steps=64))
     else:
         # Avoid memory error when using replay buffer

@@ -1,9 +1,7 @@
-# Ported from Stable-Baselines3 2.9.2 (tests/test_deterministic.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
-# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
-# marked "sb3-lapg:".
-import numpy as np
+# Ported from Stable-Baselines3 2.9.2, tests/test_deterministic.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 import pytest
-
 from sb3_lapg import LAPG, DistPG
 
 N_STEPS_TRAINING = 500

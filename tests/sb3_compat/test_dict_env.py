@@ -1,14 +1,20 @@
+# Ported from Stable-Baselines3 2.9.2, tests/test_dict_env.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-
-from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
+from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import BitFlippingEnv, SimpleMultiObsEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecFrameStack, VecNormalize
+
+# sb3-lapg: the off-policy algorithms are not ported; their names stay, as no class, so that SB3's
+# branches on them read for LAPG/DistPG as they read for A2C/PPO
+DQN = SAC = TD3 = DDPG = None
 
 
 class DummyDictEnv(gym.Env):
@@ -96,19 +102,19 @@ def test_env(use_discrete_actions, channel_last, nested_dict_obs, vec_only):
 def test_policy_hint(policy):
     # Common mistake: using the wrong policy
     with pytest.raises(ValueError):
-        PPO(policy, BitFlippingEnv(n_bits=4))
+        LAPG(policy, BitFlippingEnv(n_bits=4))
 
 
-@pytest.mark.parametrize("model_class", [PPO, A2C])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 def test_goal_env(model_class):
     env = BitFlippingEnv(n_bits=4)
-    kwargs = dict(n_epochs=1) if model_class == PPO else {}
+    kwargs = {}  # sb3-lapg: no n_epochs
     # check that goal env works for PPO/A2C that cannot use HER replay buffer
     model = model_class("MultiInputPolicy", env, n_steps=64, **kwargs).learn(250)
     evaluate_policy(model, model.get_env())
 
 
-@pytest.mark.parametrize("model_class", [PPO, A2C, DQN, DDPG, SAC, TD3])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 def test_consistency(model_class):
     """
     Make sure that dict obs with vector only vs using flatten obs is equivalent.
@@ -123,10 +129,8 @@ def test_consistency(model_class):
 
     n_steps = 128
 
-    if model_class in {A2C, PPO}:
+    if model_class in {LAPG, DistPG}:
         kwargs = dict(n_steps=64)
-        if model_class == PPO:
-            kwargs["n_epochs"] = 1
     else:
         # Avoid memory error when using replay buffer
         # Reduce the size of the features and make learning faster
@@ -155,7 +159,7 @@ def test_consistency(model_class):
     assert np.allclose(action_1, action_2)
 
 
-@pytest.mark.parametrize("model_class", [PPO, A2C, DQN, DDPG, SAC, TD3])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize("channel_last", [False, True])
 def test_dict_spaces(model_class, channel_last):
     """
@@ -169,7 +173,7 @@ def test_dict_spaces(model_class, channel_last):
     kwargs = {}
     n_steps = 128
 
-    if model_class in {A2C, PPO}:
+    if model_class in {LAPG, DistPG}:
         kwargs = dict(
             n_steps=64,
             policy_kwargs=dict(
@@ -177,8 +181,6 @@ def test_dict_spaces(model_class, channel_last):
                 features_extractor_kwargs=dict(cnn_output_dim=16),
             ),
         )
-        if model_class == PPO:
-            kwargs["n_epochs"] = 1
     else:
         # Avoid memory error when using replay buffer
         # Reduce the size of the features and make learning faster
@@ -201,7 +203,7 @@ def test_dict_spaces(model_class, channel_last):
     evaluate_policy(model, env, n_eval_episodes=5, warn=False)
 
 
-@pytest.mark.parametrize("model_class", [PPO, A2C, SAC, DQN])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 def test_multiprocessing(model_class):
     use_discrete_actions = model_class not in [SAC, TD3, DDPG]
 
@@ -215,7 +217,7 @@ def test_multiprocessing(model_class):
     kwargs = {}
     n_steps = 128
 
-    if model_class in {A2C, PPO}:
+    if model_class in {LAPG, DistPG}:
         kwargs = dict(
             n_steps=64,
             policy_kwargs=dict(
@@ -223,8 +225,6 @@ def test_multiprocessing(model_class):
                 features_extractor_kwargs=dict(cnn_output_dim=16),
             ),
         )
-        if model_class == PPO:
-            kwargs["n_epochs"] = 1
     elif model_class in {SAC, TD3, DQN}:
         kwargs = dict(
             buffer_size=500,
@@ -240,7 +240,7 @@ def test_multiprocessing(model_class):
     model.learn(total_timesteps=n_steps)
 
 
-@pytest.mark.parametrize("model_class", [PPO, A2C, DQN, DDPG, SAC, TD3])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize("channel_last", [False, True])
 def test_dict_vec_framestack(model_class, channel_last):
     """
@@ -258,7 +258,7 @@ def test_dict_vec_framestack(model_class, channel_last):
     kwargs = {}
     n_steps = 128
 
-    if model_class in {A2C, PPO}:
+    if model_class in {LAPG, DistPG}:
         kwargs = dict(
             n_steps=64,
             policy_kwargs=dict(
@@ -266,8 +266,6 @@ def test_dict_vec_framestack(model_class, channel_last):
                 features_extractor_kwargs=dict(cnn_output_dim=8),
             ),
         )
-        if model_class == PPO:
-            kwargs["n_epochs"] = 1
     else:
         # Avoid memory error when using replay buffer
         # Reduce the size of the features and make learning faster
@@ -290,7 +288,7 @@ def test_dict_vec_framestack(model_class, channel_last):
     evaluate_policy(model, env, n_eval_episodes=5, warn=False)
 
 
-@pytest.mark.parametrize("model_class", [PPO, A2C, DQN, DDPG, SAC, TD3])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 def test_vec_normalize(model_class):
     """
     Additional tests for PPO/A2C/SAC/DDPG/TD3/DQN to check observation space support
@@ -302,7 +300,7 @@ def test_vec_normalize(model_class):
     kwargs = {}
     n_steps = 128
 
-    if model_class in {A2C, PPO}:
+    if model_class in {LAPG, DistPG}:
         kwargs = dict(
             n_steps=64,
             policy_kwargs=dict(
@@ -310,8 +308,6 @@ def test_vec_normalize(model_class):
                 features_extractor_kwargs=dict(cnn_output_dim=16),
             ),
         )
-        if model_class == PPO:
-            kwargs["n_epochs"] = 1
     else:
         # Avoid memory error when using replay buffer
         # Reduce the size of the features and make learning faster
@@ -343,7 +339,7 @@ def test_dict_nested():
     env = DummyDictEnv(nested_dict_obs=True)
 
     with pytest.raises(NotImplementedError):
-        _ = PPO("MultiInputPolicy", env, seed=1)
+        _ = LAPG("MultiInputPolicy", env, seed=1)
 
     # Test with manual vec-env wrapping
 

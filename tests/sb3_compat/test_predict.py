@@ -1,15 +1,13 @@
-# Ported from Stable-Baselines3 2.9.2 (tests/test_predict.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
-# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
-# marked "sb3-lapg:".
+# Ported from Stable-Baselines3 2.9.2, tests/test_predict.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-
 from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.env_checker import check_env
-from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv
 

@@ -1,6 +1,6 @@
-# Ported from Stable-Baselines3 2.9.2 (tests/test_save_load.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
-# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
-# marked "sb3-lapg:".
+# Ported from Stable-Baselines3 2.9.2, tests/test_save_load.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 import base64
 import io
 import json
@@ -16,11 +16,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-
 from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.envs import FakeImageEnv, IdentityEnv, IdentityEnvBox
+from stable_baselines3.common.envs import FakeImageEnv, IdentityEnvBox
 from stable_baselines3.common.save_util import load_from_pkl, open_path, save_to_pkl
 from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule, get_device
 from stable_baselines3.common.vec_env import DummyVecEnv

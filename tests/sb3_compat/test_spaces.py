@@ -1,6 +1,6 @@
-# Ported from Stable-Baselines3 2.9.2 (tests/test_spaces.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
-# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
-# marked "sb3-lapg:".
+# Ported from Stable-Baselines3 2.9.2, tests/test_spaces.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 from gymnasium.spaces.space import Space
-
 from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env

@@ -1,10 +1,9 @@
-# Ported from Stable-Baselines3 2.9.2 (tests/test_tensorboard.py, MIT licence, see tests/sb3_compat/README.md): the algorithms
-# swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped; every other change is
-# marked "sb3-lapg:".
+# Ported from Stable-Baselines3 2.9.2, tests/test_tensorboard.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 import os
 
 import pytest
-
 from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import HParam

@@ -1,20 +1,20 @@
+# Ported from Stable-Baselines3 2.9.2, tests/test_train_eval_mode.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 import torch.nn as nn
-
-from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
+from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-MODEL_LIST = [
-    PPO,
-    A2C,
-    TD3,
-    SAC,
-    DQN,
-]
+# sb3-lapg: the off-policy algorithms are not ported; their names stay, as no class, so that SB3's
+# branches on them read for LAPG/DistPG as they read for A2C/PPO
+DQN = SAC = TD3 = DDPG = None
+
+MODEL_LIST = [LAPG, DistPG]
 
 
 class FlattenBatchNormDropoutExtractor(BaseFeaturesExtractor):
@@ -121,152 +121,17 @@ def clone_sac_batch_norm_stats(
     return (actor_bias, actor_running_mean, critic_bias, critic_running_mean, critic_target_bias, critic_target_running_mean)
 
 
-def clone_on_policy_batch_norm(model: A2C | PPO) -> (th.Tensor, th.Tensor):
+def clone_on_policy_batch_norm(model: LAPG | DistPG) -> (th.Tensor, th.Tensor):
     return clone_batch_norm_stats(model.policy.features_extractor.batch_norm)
 
 
 CLONE_HELPERS = {
-    A2C: clone_on_policy_batch_norm,
-    DQN: clone_dqn_batch_norm_stats,
-    SAC: clone_sac_batch_norm_stats,
-    TD3: clone_td3_batch_norm_stats,
-    PPO: clone_on_policy_batch_norm,
+    LAPG: clone_on_policy_batch_norm,
+    DistPG: clone_on_policy_batch_norm,
 }
 
 
-def test_dqn_train_with_batch_norm():
-    model = DQN(
-        "MlpPolicy",
-        "CartPole-v1",
-        policy_kwargs=dict(net_arch=[16, 16], features_extractor_class=FlattenBatchNormDropoutExtractor),
-        learning_starts=0,
-        seed=1,
-        tau=0.0,  # do not clone the target
-        target_update_interval=100,  # Copy the stats to the target
-    )
-
-    (
-        q_net_bias_before,
-        q_net_running_mean_before,
-        q_net_target_bias_before,
-        q_net_target_running_mean_before,
-    ) = clone_dqn_batch_norm_stats(model)
-
-    model.learn(total_timesteps=200)
-    # Force stats copy
-    model.target_update_interval = 1
-    model._on_step()
-
-    (
-        q_net_bias_after,
-        q_net_running_mean_after,
-        q_net_target_bias_after,
-        q_net_target_running_mean_after,
-    ) = clone_dqn_batch_norm_stats(model)
-
-    assert ~th.isclose(q_net_bias_before, q_net_bias_after).all()
-    assert ~th.isclose(q_net_running_mean_before, q_net_running_mean_after).all()
-
-    # No weight update
-    assert th.isclose(q_net_bias_before, q_net_target_bias_after).all()
-    assert th.isclose(q_net_target_bias_before, q_net_target_bias_after).all()
-    # Running stat should be copied even when tau=0
-    assert th.isclose(q_net_running_mean_before, q_net_target_running_mean_before).all()
-    assert th.isclose(q_net_running_mean_after, q_net_target_running_mean_after).all()
-
-
-def test_td3_train_with_batch_norm():
-    model = TD3(
-        "MlpPolicy",
-        "Pendulum-v1",
-        policy_kwargs=dict(net_arch=[16, 16], features_extractor_class=FlattenBatchNormDropoutExtractor),
-        learning_starts=0,
-        tau=0,  # do not copy the target
-        seed=1,
-    )
-
-    (
-        actor_bias_before,
-        actor_running_mean_before,
-        critic_bias_before,
-        critic_running_mean_before,
-        actor_target_bias_before,
-        _actor_target_running_mean_before,
-        critic_target_bias_before,
-        _critic_target_running_mean_before,
-    ) = clone_td3_batch_norm_stats(model)
-
-    model.learn(total_timesteps=200)
-
-    (
-        actor_bias_after,
-        actor_running_mean_after,
-        critic_bias_after,
-        critic_running_mean_after,
-        actor_target_bias_after,
-        actor_target_running_mean_after,
-        critic_target_bias_after,
-        critic_target_running_mean_after,
-    ) = clone_td3_batch_norm_stats(model)
-
-    assert ~th.isclose(actor_bias_before, actor_bias_after).all()
-    assert ~th.isclose(actor_running_mean_before, actor_running_mean_after).all()
-
-    assert ~th.isclose(critic_bias_before, critic_bias_after).all()
-    assert ~th.isclose(critic_running_mean_before, critic_running_mean_after).all()
-
-    assert th.isclose(actor_target_bias_before, actor_target_bias_after).all()
-    # Running stat should be copied even when tau=0
-    assert th.isclose(actor_running_mean_after, actor_target_running_mean_after).all()
-
-    assert th.isclose(critic_target_bias_before, critic_target_bias_after).all()
-    # Running stat should be copied even when tau=0
-    assert th.isclose(critic_running_mean_after, critic_target_running_mean_after).all()
-
-
-def test_sac_train_with_batch_norm():
-    model = SAC(
-        "MlpPolicy",
-        "Pendulum-v1",
-        policy_kwargs=dict(net_arch=[16, 16], features_extractor_class=FlattenBatchNormDropoutExtractor),
-        learning_starts=0,
-        tau=0,  # do not copy the target
-        seed=1,
-    )
-
-    (
-        actor_bias_before,
-        actor_running_mean_before,
-        critic_bias_before,
-        critic_running_mean_before,
-        critic_target_bias_before,
-        critic_target_running_mean_before,
-    ) = clone_sac_batch_norm_stats(model)
-
-    model.learn(total_timesteps=200)
-
-    (
-        actor_bias_after,
-        actor_running_mean_after,
-        critic_bias_after,
-        critic_running_mean_after,
-        critic_target_bias_after,
-        critic_target_running_mean_after,
-    ) = clone_sac_batch_norm_stats(model)
-
-    assert ~th.isclose(actor_bias_before, actor_bias_after).all()
-    assert ~th.isclose(actor_running_mean_before, actor_running_mean_after).all()
-
-    assert ~th.isclose(critic_bias_before, critic_bias_after).all()
-    # Running stat should be copied even when tau=0
-    assert th.isclose(critic_running_mean_before, critic_target_running_mean_before).all()
-
-    assert th.isclose(critic_target_bias_before, critic_target_bias_after).all()
-    # Running stat should be copied even when tau=0
-    assert th.isclose(critic_running_mean_after, critic_target_running_mean_after).all()
-
-
-@pytest.mark.parametrize("model_class", [A2C, PPO])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1"])
 def test_a2c_ppo_train_with_batch_norm(model_class, env_id):
     model = model_class(
@@ -286,38 +151,7 @@ def test_a2c_ppo_train_with_batch_norm(model_class, env_id):
     assert ~th.isclose(running_mean_before, running_mean_after).all()
 
 
-@pytest.mark.parametrize("model_class", [DQN, TD3, SAC])
-def test_offpolicy_collect_rollout_batch_norm(model_class):
-    if model_class in [DQN]:
-        env_id = "CartPole-v1"
-    else:
-        env_id = "Pendulum-v1"
-
-    clone_helper = CLONE_HELPERS[model_class]
-
-    learning_starts = 10
-    model = model_class(
-        "MlpPolicy",
-        env_id,
-        policy_kwargs=dict(net_arch=[16, 16], features_extractor_class=FlattenBatchNormDropoutExtractor),
-        learning_starts=learning_starts,
-        seed=1,
-        gradient_steps=0,
-        train_freq=1,
-    )
-
-    batch_norm_stats_before = clone_helper(model)
-
-    model.learn(total_timesteps=100)
-
-    batch_norm_stats_after = clone_helper(model)
-
-    # No change in batch norm params
-    for param_before, param_after in zip(batch_norm_stats_before, batch_norm_stats_after, strict=True):
-        assert th.isclose(param_before, param_after).all()
-
-
-@pytest.mark.parametrize("model_class", [A2C, PPO])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
 @pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1"])
 def test_a2c_ppo_collect_rollouts_with_batch_norm(model_class, env_id):
     model = model_class(

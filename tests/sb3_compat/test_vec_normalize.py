@@ -1,3 +1,6 @@
+# Ported from Stable-Baselines3 2.9.2, tests/test_vec_normalize.py (MIT licence, see tests/sb3_compat/README.md).
+# The algorithms are swapped for LAPG and DistPG, A2C/PPO-only keywords and off-policy-only tests dropped;
+# every other change is marked "sb3-lapg:".
 import operator
 from typing import Any
 
@@ -5,8 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-
-from stable_baselines3 import SAC, TD3, HerReplayBuffer
+from sb3_lapg import LAPG, DistPG
 from stable_baselines3.common.envs import FakeImageEnv
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.running_mean_std import RunningMeanStd
@@ -17,6 +19,10 @@ from stable_baselines3.common.vec_env import (
     sync_envs_normalization,
     unwrap_vec_normalize,
 )
+
+# sb3-lapg: the off-policy algorithms are not ported; their names stay, as no class, so that SB3's
+# branches on them read for LAPG/DistPG as they read for A2C/PPO
+DQN = SAC = TD3 = DDPG = None
 
 ENV_ID = "Pendulum-v1"
 
@@ -367,36 +373,7 @@ def test_normalize_dict_selected_keys():
         np.testing.assert_array_equal(obs["achieved_goal"], orig_obs["achieved_goal"])
 
 
-def test_her_normalization():
-    env = DummyVecEnv([make_dict_env])
-    env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0)
-
-    eval_env = DummyVecEnv([make_dict_env])
-    eval_env = VecNormalize(eval_env, training=False, norm_obs=True, norm_reward=False, clip_obs=10.0, clip_reward=10.0)
-
-    model = SAC(
-        "MultiInputPolicy",
-        env,
-        verbose=1,
-        learning_starts=100,
-        policy_kwargs=dict(net_arch=[64]),
-        replay_buffer_kwargs=dict(n_sampled_goal=2),
-        replay_buffer_class=HerReplayBuffer,
-        seed=2,
-    )
-
-    # Check that VecNormalize object is correctly updated
-    assert model.get_vec_normalize_env() is env
-    model.set_env(eval_env)
-    assert model.get_vec_normalize_env() is eval_env
-    model.learn(total_timesteps=10)
-    model.set_env(env)
-    model.learn(total_timesteps=150)
-    # Check getter
-    assert isinstance(model.get_vec_normalize_env(), VecNormalize)
-
-
-@pytest.mark.parametrize("model_class", [SAC, TD3])
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])  # sb3-lapg: SAC/TD3's test, on LAPG/DistPG
 def test_offpolicy_normalization(model_class):
     env = DummyVecEnv([make_env])
     env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0)
@@ -404,7 +381,7 @@ def test_offpolicy_normalization(model_class):
     eval_env = DummyVecEnv([make_env])
     eval_env = VecNormalize(eval_env, training=False, norm_obs=True, norm_reward=False, clip_obs=10.0, clip_reward=10.0)
 
-    model = model_class("MlpPolicy", env, verbose=1, learning_starts=100, policy_kwargs=dict(net_arch=[64]))
+    model = model_class("MlpPolicy", env, verbose=1, n_steps=50, policy_kwargs=dict(net_arch=[64]))
 
     # Check that VecNormalize object is correctly updated
     assert model.get_vec_normalize_env() is env
