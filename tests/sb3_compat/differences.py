@@ -8,10 +8,6 @@ GSDE = (f"gSDE (use_sde=True) is not supported by LAPG/DistPG: the estimators ne
 CLIP_RANGE = f"clip_range is PPO's; LAPG/DistPG have no clipped objective ({_TABLE}: PPO/A2C-only options)"
 N_ENVS = (f"LAPG/DistPG's learners are the sub-envs: learn() on an env with another number of sub-envs is refused "
           f"({_TABLE}: set_env / load with another number of envs)")
-SQUASH = f"squash_output is not supported by the actor-only policies ({_TABLE}: squash_output)"
-SHARED_EXTRACTOR = (f"the actor-only policies have one features extractor and no critic, so nothing to share or not "
-                    f"share ({_TABLE}: share_features_extractor)")
 ENV_ID_ENVS = (f"given an env id, LAPG/DistPG make 5 sub-envs (learners), not 1 ({_TABLE}: env id)")
-NO_CRITIC = f"the policies have no value network ({_TABLE}: value function)"
 PPO_A2C_OPTIONS = (f"the test is about PPO's mini-batches / advantage normalisation, options LAPG/DistPG do not have "
                    f"({_TABLE}: PPO/A2C-only options)")
