@@ -44,6 +44,7 @@ from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActo
 from sb3_lapg.common.rollouts import EpisodeRollouts
 from sb3_lapg.common.rounds import LearnerStepResult, RoundResult, Uploads, log_entropy, log_round, optimizer_step
 from sb3_lapg.common.rules import CommunicationRule, Decision
+from sb3_lapg.common.train_mode import check_train_mode_layers, update_running_statistics
 from sb3_lapg.common.user_warnings import find_user_stacklevel
 from sb3_lapg.limits import MAX_LEARNERS, MAX_N_STEPS, MAX_SUB_ENVS
 from sb3_lapg.validation import check_choice, check_int, check_real
@@ -220,6 +221,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
                                  "it cannot be resumed")
             self.communication = CommunicationLedger(self.n_learners, self.n_params)
         self._setup_rule(loading_trained)
+        check_train_mode_layers(self.policy, self.rule.per_episode_gradients)
         # NaN marks "not restored yet": load() checks that pytorch_variables.pth filled them in; files saved before
         # θ̂_m was kept have NaN anchors, "unknown"
         fill = float("nan") if loading_trained else 0.0
@@ -317,6 +319,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
                                             baseline=applied, state_values=values, importance=anchors is not None)
         fresh, estimated_sigma2 = gradients.learner_gradients(self.policy, self._setting.log_prob, batch,
                                                               self.n_learners)
+        update_running_statistics(self.policy, batch.observations)  # batch-norm layers, once per iteration
         reference = None if anchors is None else self.same_sample_gradients(batch, anchors)
         if inputs is not None:
             mse = fit_on_rollout(self.critics, self.rollout_buffer, self.rollout_last_dones, self.gamma, self.layout,

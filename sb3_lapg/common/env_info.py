@@ -1,14 +1,14 @@
 """What an algorithm reads off its environment and arguments: the baseline option's kind, the episode cap of the
-sub-envs (the critics' time scale), and whether a VecEnv came from a PettingZoo conversion."""
+sub-envs (the critics' time scale, :func:`~sb3_lapg.common.horizon.episode_horizon`), and whether a VecEnv came from
+a PettingZoo conversion."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_lapg.limits import MAX_N_STEPS
+from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.validation import short
 
 BASELINES = ("none", "leave_one_out", "critic")
@@ -24,20 +24,6 @@ def baseline_kind(baseline: bool | str) -> str:
     return baseline
 
 
-def episode_horizon(env: VecEnv | None, default: int) -> int:
-    """The episode length cap of the env's sub-envs when it says (Gymnasium's ``spec.max_episode_steps``, a
-    PettingZoo-style ``max_cycles``), else ``default``: the scale of the critics' time feature."""
-    if env is not None:
-        for name, read in (("spec", lambda v: getattr(v, "max_episode_steps", None)), ("max_cycles", lambda v: v)):
-            try:
-                value = read(env.get_attr(name, indices=[0])[0])
-            except (AttributeError, TypeError, IndexError):
-                continue
-            if isinstance(value, (int, np.integer)) and 0 < value <= MAX_N_STEPS:
-                return int(value)
-    return int(default)
-
-
 def pettingzoo_conversion(env: Any) -> str | None:
     """The class name of a VecEnv layer made by SuperSuit or PettingZoo (agents flattened into sub-envs), if any."""
     layer, seen = env, 0
@@ -47,3 +33,6 @@ def pettingzoo_conversion(env: Any) -> str | None:
             return type(layer).__name__
         layer, seen = getattr(layer, "venv", None), seen + 1
     return None
+
+
+__all__ = ["BASELINES", "baseline_kind", "episode_horizon", "pettingzoo_conversion"]

@@ -27,6 +27,7 @@ from sb3_lapg.common.estimators import Estimator, batched_gradients
 from sb3_lapg.common.estimators import importance_weights as weights_at_anchor
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.policies import ActorPolicy
+from sb3_lapg.common.train_mode import gradient_mode
 
 #: ``log_prob(policy, obs, actions) -> (L,)``, the setting's log-probability of a group's actions
 SettingLogProb = Any
@@ -67,7 +68,8 @@ def log_prob_function(policy: BasePolicy, setting_log_prob: SettingLogProb, batc
         observations = preprocess_groups(policy, observations)
 
     def log_prob(theta: dict[str, th.Tensor], obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        return functional_call(module, {f"policy.{n}": p for n, p in theta.items()}, (obs, actions))
+        with gradient_mode(policy):  # each group's own batch statistics, no dropout (common/train_mode.py)
+            return functional_call(module, {f"policy.{n}": p for n, p in theta.items()}, (obs, actions))
 
     return log_prob, observations
 

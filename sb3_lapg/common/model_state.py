@@ -12,7 +12,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_lapg.common.critics import LocalCritics, critic_settings
-from sb3_lapg.common.env_info import episode_horizon
+from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.common.legacy import FILE_VERSION
 from sb3_lapg.validation import short
 

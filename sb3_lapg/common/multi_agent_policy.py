@@ -20,6 +20,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_lapg.common.policies import legacy_net_arch
 from sb3_lapg.common.stacked import StackedMLP, member_indices, weighted_layer_gradients
 from sb3_lapg.validation import check_bool, check_int, check_real, short
 
@@ -310,12 +311,13 @@ def convert_legacy_state_dict(state_dict: Mapping[str, th.Tensor]) -> dict[str, 
 
 
 def _hidden_widths(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
+    net_arch = legacy_net_arch(net_arch)
     if net_arch is None:
         return [64, 64]
     if isinstance(net_arch, dict):
-        if set(net_arch) - {"pi", "vf"} or "pi" not in net_arch:
+        if set(net_arch) - {"pi", "vf"}:
             raise ValueError(f"net_arch={short(net_arch)} is invalid: give a list of widths or dict(pi=[...])")
-        net_arch = net_arch["pi"]  # an actor-only policy: "vf" (a critic's widths) has nothing to size
+        net_arch = net_arch.get("pi", [])  # actor-only: "vf" (a critic's widths) has nothing to size; no "pi": none
     if not isinstance(net_arch, (list, tuple)):
         raise ValueError(f"net_arch={short(net_arch)} is invalid: it must be a list of layer widths")
     return [check_int(f"net_arch[{i}]", w, 1) for i, w in enumerate(net_arch)]

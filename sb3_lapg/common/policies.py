@@ -7,6 +7,7 @@ parameters. ``MlpPolicy``, ``CnnPolicy`` and ``MultiInputPolicy`` differ only in
 
 from __future__ import annotations
 
+import warnings
 from functools import partial
 from typing import Any
 
@@ -33,15 +34,32 @@ MAX_LAYER_WIDTH = 65_536
 MAX_LAYERS = 64
 
 
+def legacy_net_arch(net_arch: Any) -> Any:
+    """SB3's pre-1.8 ``[dict(pi=..., vf=...)]`` as ``dict(pi=..., vf=...)``, with the deprecation warning SB3's
+    ``ActorCriticPolicy`` gives for it (the same words, so that filters written for SB3 apply); else unchanged."""
+    if isinstance(net_arch, list) and len(net_arch) > 0 and isinstance(net_arch[0], dict):
+        warnings.warn(
+            "As shared layers in the mlp_extractor are removed since SB3 v1.8.0, "
+            "you should now pass directly a dictionary and not a list "
+            "(net_arch=dict(pi=..., vf=...) instead of net_arch=[dict(pi=..., vf=...)])",
+            stacklevel=3,
+        )
+        if len(net_arch) > 1:  # SB3 drops the rest silently; here it would be a misread architecture
+            raise ValueError(f"net_arch={short(net_arch)} is invalid: the legacy form is a list of one dict, "
+                             "[dict(pi=[...], vf=[...])]")
+        return net_arch[0]
+    return net_arch
+
+
 def actor_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
     """The actor's hidden layers from SB3-style ``net_arch`` (a list, or a dict with ``pi``; there is no critic)."""
+    net_arch = legacy_net_arch(net_arch)
     if net_arch is None:
         return [64, 64]
     if isinstance(net_arch, dict):
-        extra = set(net_arch) - {"pi", "vf"}
-        if extra or "pi" not in net_arch:
+        if set(net_arch) - {"pi", "vf"}:
             raise ValueError(f"net_arch={short(net_arch)} is invalid: give a list of layer widths or dict(pi=[...])")
-        net_arch = net_arch["pi"]
+        net_arch = net_arch.get("pi", [])  # as SB3's MlpExtractor: no "pi", no hidden layer
     if not isinstance(net_arch, (list, tuple)) or len(net_arch) > MAX_LAYERS or not all(
         isinstance(w, (int, np.integer)) and not isinstance(w, bool) and 1 <= w <= MAX_LAYER_WIDTH for w in net_arch
     ):
@@ -61,7 +79,8 @@ class ActorPolicy(BasePolicy):
     :param action_space: action space.
     :param lr_schedule: learning-rate schedule (for the optimizer).
     :param net_arch: hidden layers of the actor, a list such as ``[64, 64]`` (``dict(pi=[...])`` is accepted; a
-        ``vf`` entry is ignored, since there is no critic).
+        ``vf`` entry is ignored, since there is no critic; without ``pi`` there is no hidden layer, as in SB3; SB3's
+        legacy ``[dict(...)]`` is accepted with SB3's deprecation warning).
     :param activation_fn: activation function.
     :param ortho_init: SB3's orthogonal initialisation (gain √2 for the hidden layers, 0.01 for the action head).
     :param use_sde: must be False (gSDE is not supported by the estimators).
@@ -128,7 +147,12 @@ class ActorPolicy(BasePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
+        # lr_schedule and the optimizer: what BasePolicy.load needs to call the constructor again (as SB3's
+        # ActorCriticPolicy gives them; the schedule is a placeholder, the loaded optimizer is not stepped)
         data.update(
+            lr_schedule=self._dummy_schedule,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             ortho_init=self.ortho_init,

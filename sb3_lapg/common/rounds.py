@@ -16,6 +16,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 from sb3_lapg.common.batch import LearnerBatch
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.ledger import CommunicationLedger
+from sb3_lapg.common.train_mode import gradient_mode
 from sb3_lapg.common.user_warnings import find_user_stacklevel
 
 #: iterations with no upload at all after which a warning says the rule's threshold is too high
@@ -131,7 +132,7 @@ def log_entropy(logger: Logger, policy: BasePolicy, buffer: RolloutBuffer, learn
 
     obs = {k: rows(v) for k, v in buffer.observations.items()} if isinstance(buffer.observations, dict) \
         else rows(buffer.observations)
-    with th.no_grad():
+    with th.no_grad(), gradient_mode(policy):  # a log must not move batch-norm statistics
         entropy = policy.get_distribution(obs_as_tensor(obs, device)).entropy()
     if entropy is None:  # no closed form (e.g. a squashed Gaussian)
         return
