@@ -15,15 +15,30 @@ from sb3_lapg import LAPG, DistPG
 from sb3_lapg.envs import COOPERATIVE_NAVIGATION_ID, cooperative_navigation_v0
 from sb3_lapg.resources import packaged_config
 from sb3_lapg.zoo.__main__ import cli
-from sb3_lapg.zoo.arguments import check_forwarded_argv, literal_pairs
+from sb3_lapg.zoo.arguments import literal_pairs
 from sb3_lapg.zoo.hyperparams import convert_lapg_params
-from sb3_lapg.zoo.train import translate_argv
 from sb3_lapg.zoo.wrappers import agent_learners, learner_reward_scales
 
 pytest.importorskip("rl_zoo3")
 from sb3_lapg.zoo.callbacks import IterationFrequencyWarning  # noqa: E402 (needs rl_zoo3)
+from sb3_lapg.zoo.parsing import parse  # noqa: E402
+from sb3_lapg.zoo.train import check_pair_flags, prepare_train, register_algos  # noqa: E402
 
 CONF = os.path.join(os.path.dirname(__file__), "..", "zoo_configs")
+
+
+def prepared(*argv: str):
+    """What RL Zoo's train is handed for ``argv`` (parsed by its own parser, then checked)."""
+    register_algos()
+    return prepare_train(*parse("train", argv))
+
+
+def check_flags(*argv: str):
+    """Only the key:value flags of ``argv`` checked (RL Zoo's StoreDict flags)."""
+    register_algos()
+    parser, args = parse("train", argv)
+    check_pair_flags(parser, args)
+    return args
 
 
 def zoo_train(tmp_path, algo: str, env: str, n: int, *extra: str) -> str:
@@ -35,12 +50,11 @@ def zoo_train(tmp_path, algo: str, env: str, n: int, *extra: str) -> str:
 
 
 def test_experiment_entry_is_handed_to_rl_zoo_keyed_by_its_env_id(tmp_path) -> None:
-    argv = translate_argv(["--algo", "lapg", "--env", "coopnav-parallel-M2", "-conf", f"{CONF}/lapg.yml",
-                           "-f", str(tmp_path)])
-    assert argv[argv.index("--env") + 1] == COOPERATIVE_NAVIGATION_ID
-    i = argv.index("--eval-env-kwargs")  # RL Zoo would otherwise evaluate on the default world
-    assert argv[i + 1 : i + 4] == ["N:2", "reward:'lapg'", "max_cycles:20"]
-    copy = argv[argv.index("-conf") + 1]
+    args = prepared("--algo", "lapg", "--env", "coopnav-parallel-M2", "-conf", f"{CONF}/lapg.yml", "-f", str(tmp_path))
+    assert args.env == COOPERATIVE_NAVIGATION_ID
+    # RL Zoo would otherwise evaluate on the default world
+    assert args.eval_env_kwargs == {"N": 2, "reward": "lapg", "max_cycles": 20}
+    copy = args.conf_file
     assert copy == os.path.join(str(tmp_path), "lapg", "zoo_configs", "coopnav-parallel-M2.yml")
     with open(copy) as file:
         data = yaml.safe_load(file)
@@ -49,8 +63,8 @@ def test_experiment_entry_is_handed_to_rl_zoo_keyed_by_its_env_id(tmp_path) -> N
     original.pop("env_id")
     assert data == {COOPERATIVE_NAVIGATION_ID: original}
     # entries keyed by a Gymnasium id are passed through unchanged
-    plain = ["--algo", "lapg", "--env", "Pendulum-v1", "--conf-file", f"{CONF}/lapg.yml"]
-    assert translate_argv(plain) == plain
+    plain = prepared("--algo", "lapg", "--env", "Pendulum-v1", "--conf-file", f"{CONF}/lapg.yml")
+    assert (plain.env, plain.conf_file, plain.eval_env_kwargs) == ("Pendulum-v1", f"{CONF}/lapg.yml", None)
 
 
 def test_rl_zoo_trains_lapg_parallel_and_the_model_loads(tmp_path) -> None:
@@ -76,19 +90,26 @@ def test_rl_zoo_trains_an_env_id_entry(tmp_path) -> None:
     assert model.n_learners == 5 and model.communication.n_iterations == 1 and model.n_steps == 100
 
 
-def test_zoo_usage_and_missing_entry(capsys) -> None:
+def test_zoo_usage_and_missing_entry(tmp_path, capsys) -> None:
     assert cli([]) == 2 and "usage" in capsys.readouterr().err
     assert cli(["play"]) == 2 and "usage" in capsys.readouterr().err
-    assert cli(["train", "--env", "x", "-conf", "missing.yml"]) == 2
+    # what RL Zoo itself stops on (an exception: exit status 1), said in one line
+    assert cli(["train", "--env", "CartPole-v1", "-conf", "missing.yml"]) == 1
     assert "cannot be read" in capsys.readouterr().err
-    assert cli(["train", "--algo", "lapg", "--env", "NoSuchEntry-v0"]) == 2
+    assert cli(["train", "--algo", "lapg", "--env", "NoSuchEntry-v0"]) == 1
     err = capsys.readouterr().err
-    assert "no entry 'NoSuchEntry-v0'" in err and "CartPole-v1" in err and len(err.strip().splitlines()) == 1
+    assert "'NoSuchEntry-v0' not found in gym registry" in err and len(err.strip().splitlines()) == 1
+    only = tmp_path / "only.yml"
+    only.write_text("CartPole-v1:\n  n_timesteps: 100\n")
+    for algo in ("lapg", "ppo"):
+        assert cli(["train", "--algo", algo, "--env", "Pendulum-v1", "-conf", str(only)]) == 1
+        err = capsys.readouterr().err
+        assert "no entry 'Pendulum-v1' and no 'default'" in err and "CartPole-v1" in err
+        assert len(err.strip().splitlines()) == 1
 
 
 def test_default_conf_is_the_packaged_file(tmp_path) -> None:
-    argv = translate_argv(["--algo", "distpg", "--env", "CartPole-v1"])
-    conf = argv[argv.index("-conf") + 1]
+    conf = prepared("--algo", "distpg", "--env", "CartPole-v1").conf_file
     assert conf == packaged_config("distpg") and os.path.isfile(conf)
     with open(conf) as file:
         assert "CartPole-v1" in yaml.safe_load(file)
@@ -124,14 +145,16 @@ def test_non_literal_values_and_strings_rl_zoo_would_eval_are_refused(tmp_path, 
     assert literal_pairs({"N": 2, "coefs": [1.0, 0.5], "mode": "lapg", "o": {"a": None}}, "e") == [
         "N:2", "coefs:[1.0, 0.5]", "mode:'lapg'", "o:{'a': None}"]
     # the command line's key:value flags (RL Zoo's StoreDict evals them), abbreviations included
-    for flag in ("--env-kwargs", "--env-kw", "--eval-env-kwargs", "-params", "--hyperparams"):
+    for flag in ("--env-kwargs", "--env-kw", "--eval-env-kwargs", "--eval-env", "-params", "--hyperparams", "-p",
+                 "--hyper"):
         with pytest.raises(ValueError, match="must be a Python literal"):
-            check_forwarded_argv(["--algo", "lapg", flag, "N:2", "x:__import__('os').getcwd()"])
-    check_forwarded_argv(["--env", "CartPole-v1", "--env-kwargs", "N:2", "mode:'a'", "--seed", "-1"])
+            check_flags("--algo", "lapg", flag, "N:2", "x:__import__('os').getcwd()")
+    args = check_flags("--env", "CartPole-v1", "--env-kwargs", "N:2", "mode:'a'", "--seed", "-1")
+    assert args.env_kwargs == {"N": 2, "mode": "a"} and args.seed == -1 and args.eval_env_kwargs is None
     with pytest.raises(ValueError, match="must be Python identifiers"):
-        check_forwarded_argv(["--env-kwargs", "a b:1"])
+        check_flags("--env-kwargs", "a b:1")
     with pytest.raises(ValueError, match="not understood|not allowed|not a|policy_kwargs"):
-        check_forwarded_argv(["-params", "policy_kwargs:__import__('os').system('true')"])
+        check_flags("-params", "policy_kwargs:__import__('os').system('true')")
     # YAML strings RL Zoo would eval: policy_kwargs outside the safe subset, normalize strings
     for updates in ({"policy_kwargs": "dict(net_arch=__import__('os').getcwd())"},
                     {"normalize": "dict(norm_obs=__import__('os').getcwd())"}):

@@ -6,7 +6,11 @@ the strings of some YAML keys (``policy_kwargs``, ``normalize``, ...). The shim 
 * ``key:value`` pairs whose key is a Python identifier and whose value is a literal: ``None``, a bool, an int, a
   finite float, a string, or a list, tuple or dict of those (:func:`literal_pairs`, :func:`check_pairs`);
 * ``policy_kwargs`` strings in :func:`sb3_lapg.config.parse_policy_kwargs`'s safe subset (``dict(...)``, literals,
-  ``nn.<Activation>``, ``th.optim.<Optimizer>``), and no string at all under the other keys RL Zoo evaluates.
+  ``nn.<Activation>``, ``th.optim.<Optimizer>``), and no string at all under the other keys RL Zoo evaluates;
+* for algorithms other than lapg/distpg (whose entries :func:`sb3_lapg.config.build_experiment` checks whole),
+  dotted paths that RL Zoo imports and calls (``policy``, ``env_wrapper``, ``vec_env_wrapper``, ``callback``) only
+  when they name a class of the right kind in RL Zoo, SB3, SB3-Contrib, Gymnasium's wrappers or sb3_lapg
+  (:func:`check_import_paths`).
 
 Anything else is refused with a :class:`~sb3_lapg.config.ConfigError` that names the flag or key.
 """
@@ -14,17 +18,23 @@ Anything else is refused with a :class:`~sb3_lapg.config.ConfigError` that names
 from __future__ import annotations
 
 import ast
+import importlib
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from sb3_lapg.config import ConfigError, parse_policy_kwargs
+from sb3_lapg.config import IMPORT_KINDS, IMPORT_PREFIXES, ConfigError, parse_policy_kwargs
 from sb3_lapg.validation import short
 
-#: RL Zoo's flags whose ``key:value`` values it ``eval``-s
-PAIR_FLAGS = ("--env-kwargs", "--eval-env-kwargs", "-params", "--hyperparams")
+#: the spellings of RL Zoo's ``-params`` (whose ``policy_kwargs`` value is checked as the YAML key is)
+HYPERPARAM_FLAGS = ("-params", "--hyperparams")
 #: YAML keys whose string values RL Zoo ``eval``-s (``policy_kwargs`` is parsed by our safe subset instead)
 EVALUATED_KEYS = ("normalize", "monitor_kwargs", "replay_buffer_class", "replay_buffer_kwargs")
+#: packages whose classes an entry for another algorithm (ppo, sac, ...) may name by dotted path: those of
+#: ``sb3-lapg train`` and the rest of RL Zoo, SB3 and SB3-Contrib, whose own YAML files name classes there
+PLAIN_IMPORT_PREFIXES = (*IMPORT_PREFIXES, "rl_zoo3.", "stable_baselines3.", "sb3_contrib.")
+#: the entry keys whose dotted paths RL Zoo imports and calls, with what each must name a subclass of
+PLAIN_IMPORT_KEYS = ("policy", *IMPORT_KINDS)
 #: deepest nesting of lists/dicts accepted in a forwarded value
 MAX_DEPTH = 16
 
@@ -80,7 +90,7 @@ def check_pairs(flag: str, items: Sequence[str]) -> None:
         if not sep:
             raise ConfigError(f"{flag} {short(item)} is invalid: expected KEY:VALUE")
         check_key(key, flag)
-        if flag in ("-params", "--hyperparams") and key == "policy_kwargs":
+        if flag in HYPERPARAM_FLAGS and key == "policy_kwargs":
             parse_policy_kwargs(text)
             continue
         try:
@@ -92,60 +102,30 @@ def check_pairs(flag: str, items: Sequence[str]) -> None:
         check_literal(value, f"{flag} {key}")
 
 
-def forwarded_pairs(argv: Sequence[str]) -> list[tuple[str, list[str]]]:
-    """``(flag, items)`` for every flag of :data:`PAIR_FLAGS` in ``argv`` (RL Zoo's ``nargs='+'`` flags),
-    abbreviations included (argparse accepts unique prefixes such as ``--env-kw``)."""
-    found = []
-    i = 0
-    while i < len(argv):
-        name, eq, inline = argv[i].partition("=")
-        flag = _pair_flag(name)
-        i += 1
-        if flag is None:
-            continue
-        items = [inline] if eq else []
-        while not eq and i < len(argv) and not (argv[i].startswith("-") and not _is_number(argv[i])):
-            items.append(argv[i])
-            i += 1
-        found.append((flag, items))
-    return found
+def pair_values(flag: str, items: Sequence[str] | None) -> dict[str, Any] | None:
+    """The ``key:value`` items typed after ``flag`` (raw, as :class:`~sb3_lapg.zoo.parsing.RawPairs` keeps them)
+    checked by :func:`check_pairs`, as the dict RL Zoo's ``StoreDict`` would make of them, without ``eval``:
+    literals by :func:`ast.literal_eval`, ``-params policy_kwargs`` by :func:`~sb3_lapg.config.parse_policy_kwargs`.
+    ``None`` when the flag is not given (RL Zoo tells the two apart)."""
+    if items is None:
+        return None
+    check_pairs(flag, items)
+    values: dict[str, Any] = {}
+    for item in items:
+        key, _, text = item.partition(":")
+        values[key] = parse_policy_kwargs(text) if key == "policy_kwargs" and flag in HYPERPARAM_FLAGS else (
+            ast.literal_eval(text.strip()))
+    return values
 
 
-def check_forwarded_argv(argv: Sequence[str]) -> None:
-    """:func:`check_pairs` on every ``key:value`` item of :func:`forwarded_pairs`."""
-    for flag, items in forwarded_pairs(argv):
-        check_pairs(flag, items)
-
-
-def hyperparam_overrides(argv: Sequence[str]) -> dict[str, Any]:
-    """The ``-params`` items of ``argv`` (already checked) as values: literals, ``policy_kwargs`` kept as text."""
+def hyperparam_overrides(items: Sequence[str] | None) -> dict[str, Any]:
+    """The ``-params`` items (already checked) for :func:`sb3_lapg.config.build_experiment`: literals, and
+    ``policy_kwargs`` kept as text (which it parses and checks against the policy)."""
     overrides: dict[str, Any] = {}
-    for flag, items in forwarded_pairs(argv):
-        if flag in ("-params", "--hyperparams"):
-            for item in items:
-                key, _, text = item.partition(":")
-                overrides[key] = text if key == "policy_kwargs" else ast.literal_eval(text.strip())
+    for item in items or ():
+        key, _, text = item.partition(":")
+        overrides[key] = text if key == "policy_kwargs" else ast.literal_eval(text.strip())
     return overrides
-
-
-def _pair_flag(name: str) -> str | None:
-    """The flag of :data:`PAIR_FLAGS` that ``name`` spells or abbreviates (``--env`` is a flag of its own)."""
-    if name in PAIR_FLAGS:
-        return name
-    if name.startswith("--") and len(name) > 2 and name != "--env":
-        matches = [flag for flag in PAIR_FLAGS if flag.startswith(name)]
-        return matches[0] if matches else None
-    if name.startswith("-p") and "-params".startswith(name) and len(name) > 2:
-        return "-params"
-    return None
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def check_entry(entry: Mapping[str, Any], where: str) -> None:
@@ -164,5 +144,51 @@ def check_entry(entry: Mapping[str, Any], where: str) -> None:
                               "give a mapping instead")
 
 
-__all__ = ["check_entry", "check_forwarded_argv", "check_key", "check_literal", "check_pairs", "forwarded_pairs",
-           "hyperparam_overrides", "literal_pairs"]
+def _import_base(key: str) -> type:
+    if key == "policy":
+        from stable_baselines3.common.policies import BasePolicy
+
+        return BasePolicy
+    return IMPORT_KINDS[key]
+
+
+def check_import_path(path: Any, key: str, where: str) -> None:
+    """For an algorithm other than lapg/distpg, whose entry RL Zoo alone reads: ``path`` (under ``key``) must be a
+    dotted path of public names under :data:`PLAIN_IMPORT_PREFIXES` that names a subclass of what ``key`` takes
+    (RL Zoo imports it and calls it with the entry's keyword arguments)."""
+    base = _import_base(key)
+    if not isinstance(path, str):
+        raise ConfigError(f"{where}: {key} {short(path)} is refused: give a dotted path such as "
+                          f"'{base.__module__}.{base.__qualname__}' (the shim checks names, not objects)")
+    if not path.startswith(PLAIN_IMPORT_PREFIXES):
+        raise ConfigError(f"{where}: {key} {short(path)} is outside the allowed packages {list(PLAIN_IMPORT_PREFIXES)}")
+    if any(not part.isidentifier() or part.startswith("_") for part in path.split(".")):
+        raise ConfigError(f"{where}: {key} {short(path)} is refused: only public names (no leading '_') are allowed")
+    module, _, name = path.rpartition(".")
+    try:
+        target = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as error:
+        raise ConfigError(f"{where}: {key} {short(path)} cannot be imported ({' '.join(str(error).split())})") from None
+    if not (isinstance(target, type) and issubclass(target, base)):
+        raise ConfigError(f"{where}: {key} {short(path)} is refused: it is not a subclass of "
+                          f"{base.__module__}.{base.__qualname__}")
+
+
+def check_import_paths(entry: Mapping[str, Any], where: str) -> None:
+    """:func:`check_import_path` on every dotted path of ``entry`` that RL Zoo imports (:data:`PLAIN_IMPORT_KEYS`,
+    in RL Zoo's forms: a path, ``{path: kwargs}``, or a list of those); a ``policy`` without a dot is an alias."""
+    for key in PLAIN_IMPORT_KEYS:
+        value = entry.get(key)
+        if value is None or (key == "policy" and isinstance(value, str) and "." not in value):
+            continue
+        for item in value if isinstance(value, list) else [value]:
+            if isinstance(item, dict):
+                if len(item) != 1:
+                    raise ConfigError(f"{where}: a {key} with arguments is one {{path: {{kwargs}}}} mapping; got "
+                                      f"{short(item)}")
+                item = next(iter(item))
+            check_import_path(item, key, where)
+
+
+__all__ = ["PLAIN_IMPORT_PREFIXES", "check_entry", "check_import_path", "check_import_paths", "check_key",
+           "check_literal", "check_pairs", "hyperparam_overrides", "literal_pairs", "pair_values"]

@@ -20,7 +20,6 @@ import csv
 import functools
 import importlib.util
 import os
-from collections.abc import Iterator
 from typing import Any
 
 import optuna
@@ -37,20 +36,10 @@ from sb3_lapg.zoo.callbacks import (
     IterationTrialEvalCallback,
     warn_below_iteration,
 )
+from sb3_lapg.zoo.parsing import patched
 
 #: the per-iteration record written into RL Zoo's run folder
 CSV_NAME = "communication.csv"
-
-
-@contextlib.contextmanager
-def patched(module: Any, name: str, value: Any) -> Iterator[None]:
-    """Set ``module.name`` to ``value`` for the duration of the block."""
-    saved = getattr(module, name)
-    setattr(module, name, value)
-    try:
-        yield
-    finally:
-        setattr(module, name, saved)
 
 
 class TrialsCsv:
