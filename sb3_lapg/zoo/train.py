@@ -116,6 +116,13 @@ def entry_name(config: ConfigFile, env: str, gym_id: str, algo: str) -> str:
                    f"(entries: {one_line(', '.join(sorted(config.data)))})")
 
 
+def check_overrides(overrides: dict[str, Any]) -> None:
+    """For algorithms other than lapg/distpg: the ``-params`` values that RL Zoo would evaluate or import, checked as
+    an entry's are (lapg/distpg check them with the entry, :func:`sb3_lapg.config.build_experiment`)."""
+    check_entry(overrides, "-params")
+    check_import_paths(overrides, "-params")
+
+
 def check_zoo_entry(config: ConfigFile, name: str, env: str, algo: str, overrides: dict[str, Any]) -> None:
     """Check entry ``name`` (used for ``--env env``): what RL Zoo evaluates, for every algorithm; for lapg/distpg the
     whole entry with the ``-params`` overrides, as ``sb3-lapg train`` checks it (an ``atari``/``default`` entry as
@@ -123,7 +130,8 @@ def check_zoo_entry(config: ConfigFile, name: str, env: str, algo: str, override
     entry = config.data[name]
     check_entry(entry, config.where(name))
     if algo not in ALGOS:
-        check_import_paths({**entry, **overrides}, config.where(name))
+        check_import_paths(entry, config.where(name))
+        check_overrides(overrides)
         return
     view = config
     if name != env:
@@ -159,10 +167,12 @@ def prepare_train(parser: argparse.ArgumentParser, args: argparse.Namespace, opt
     named = config is not None and isinstance(config.data.get(env), dict) and "env_id" in config.data[env]
     gym_id = check_registered(config.data[env]["env_id"], config.where(env, "env_id")) if named else (
         check_registered(env))
-    if config is None:  # RL Zoo's own hyperparams/<algo>.yml
+    overrides = hyperparam_overrides(raw.get("hyperparams"))
+    if config is None:  # RL Zoo's own hyperparams/<algo>.yml (part of the installed rl_zoo3); -params still checked
+        check_overrides(overrides)
         return args
     name = entry_name(config, env, gym_id, args.algo)
-    check_zoo_entry(config, name, env, args.algo, hyperparam_overrides(raw.get("hyperparams")))
+    check_zoo_entry(config, name, env, args.algo, overrides)
     entry = dict(config.data[name])
     if entry.get("env_kwargs") and args.env_kwargs is None and args.eval_env_kwargs is None:
         # RL Zoo gives its evaluation env only the command line's env kwargs, not the entry's
