@@ -32,7 +32,7 @@ def conf_spellings() -> list[list[str]]:
     and each prefix argparse resolves to it (``allow_abbrev``), as ``flag value`` and ``flag=value``."""
     register_algos()
     parser = zoo_parser("train")
-    (action,) = [a for a in parser._actions if a.dest == "conf_file"]
+    (action,) = [a for a in parser.actions if a.dest == "conf_file"]
     candidates = {option[:n] for option in action.option_strings for n in range(2, len(option) + 1)}
     spellings = []
     for flag in sorted(candidates):

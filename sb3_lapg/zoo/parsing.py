@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import runpy
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -65,41 +66,63 @@ def _build(command: str) -> None:
         runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=False)
 
 
-def zoo_parser(command: str) -> argparse.ArgumentParser:
+@dataclasses.dataclass
+class ZooParser:
+    """RL Zoo's parser of a command and its actions (what its ``add_argument`` calls returned: argparse keeps no
+    public list of them)."""
+
+    parser: argparse.ArgumentParser
+    actions: list[argparse.Action]
+
+    def parse_args(self, argv: Sequence[str]) -> argparse.Namespace:
+        return self.parser.parse_args(list(argv))
+
+
+def zoo_parser(command: str) -> ZooParser:
     """RL Zoo's parser of ``command`` (one of :data:`COMMANDS`), with :class:`RawPairs` for its ``StoreDict``
     flags, the shim's ``-conf`` added to ``enjoy``/``record_video``, and the shim's program name."""
     from rl_zoo3.utils import StoreDict
+
+    actions: list[argparse.Action] = []
+    add_argument = argparse.ArgumentParser.add_argument
+
+    def record(self: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> argparse.Action:
+        action = add_argument(self, *args, **kwargs)
+        actions.append(action)
+        return action
 
     def capture(self: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> None:
         raise _Captured(self)
 
     try:
-        with patched(argparse.ArgumentParser, "parse_args", capture):
+        with patched(argparse.ArgumentParser, "parse_args", capture), \
+                patched(argparse.ArgumentParser, "add_argument", record):
             _build(command)
     except _Captured as captured:
         parser = captured.parser
     else:  # an RL Zoo that no longer parses in this function: better to stop than to run unchecked
         raise RuntimeError(f"rl_zoo3's {command} did not build an argument parser; this rl_zoo3 is not supported")
-    for action in parser._actions:  # argparse keeps no public list of a parser's actions
+    for action in actions:
         if isinstance(action, StoreDict):
             action.__class__ = RawPairs
     if command in ("enjoy", "record_video"):
-        parser.add_argument("-conf", "--conf-file", type=str, default=None,
-                            help="sb3_lapg.zoo: YAML file or Python config whose entry maps an experiment name to "
-                            "its env_id (default: the packaged file for lapg/distpg)")
+        actions.append(parser.add_argument(
+            "-conf", "--conf-file", type=str, default=None,
+            help="sb3_lapg.zoo: YAML file or Python config whose entry maps an experiment name to its env_id "
+            "(default: the packaged file for lapg/distpg)"))
     parser.prog = f"python -m sb3_lapg.zoo {command}"
-    return parser
+    return ZooParser(parser, actions)
 
 
-def pair_flags(parser: argparse.ArgumentParser) -> dict[str, str]:
+def pair_flags(parser: ZooParser) -> dict[str, str]:
     """``{dest: flag}`` of the parser's :class:`RawPairs` flags (``{"env_kwargs": "--env-kwargs", ...}``)."""
-    return {action.dest: action.option_strings[0] for action in parser._actions if isinstance(action, RawPairs)}
+    return {action.dest: action.option_strings[0] for action in parser.actions if isinstance(action, RawPairs)}
 
 
-def parse(command: str, argv: Sequence[str]) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
+def parse(command: str, argv: Sequence[str]) -> tuple[ZooParser, argparse.Namespace]:
     """``argv`` parsed by :func:`zoo_parser` exactly as RL Zoo parses it (argparse's errors exit with status 2)."""
     parser = zoo_parser(command)
-    return parser, parser.parse_args(list(argv))
+    return parser, parser.parse_args(argv)
 
 
 @contextlib.contextmanager
@@ -116,4 +139,4 @@ def handing_over(namespace: argparse.Namespace) -> Iterator[None]:
         yield
 
 
-__all__ = ["COMMANDS", "RawPairs", "handing_over", "pair_flags", "parse", "patched", "zoo_parser"]
+__all__ = ["COMMANDS", "RawPairs", "ZooParser", "handing_over", "pair_flags", "parse", "patched", "zoo_parser"]

@@ -57,7 +57,7 @@ from sb3_lapg.zoo.arguments import (
 )
 from sb3_lapg.zoo.configs import hand_over_module, is_python, read_zoo_config
 from sb3_lapg.zoo.errors import EXIT_USAGE, ZooError, exit_status, one_line
-from sb3_lapg.zoo.parsing import COMMANDS, handing_over, pair_flags, parse, patched
+from sb3_lapg.zoo.parsing import COMMANDS, ZooParser, handing_over, pair_flags, parse, patched
 
 
 def register_algos() -> None:
@@ -70,7 +70,7 @@ def register_algos() -> None:
     register_samplers()
 
 
-def check_pair_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, list[str] | None]:
+def check_pair_flags(parser: ZooParser, args: argparse.Namespace) -> dict[str, list[str] | None]:
     """Check the raw ``key:value`` items of every ``StoreDict`` flag and store them in ``args`` as RL Zoo's dicts;
     returns the raw items by ``dest`` (``-params`` is also checked against the entry, as text)."""
     raw = {}
@@ -149,7 +149,7 @@ def _write_copy(args: argparse.Namespace, conf: str, entry: str, env_id: str, da
     return path
 
 
-def prepare_train(parser: argparse.ArgumentParser, args: argparse.Namespace, optimize: bool = False
+def prepare_train(parser: ZooParser, args: argparse.Namespace, optimize: bool = False
                   ) -> argparse.Namespace:
     """``args`` (parsed by RL Zoo's ``train`` parser) checked and made ready for RL Zoo: the ``key:value`` flags as
     dicts, the packaged ``-conf`` for lapg/distpg, the entry checked, an experiment-named ``--env`` turned into
@@ -190,7 +190,7 @@ def prepare_train(parser: argparse.ArgumentParser, args: argparse.Namespace, opt
     return args
 
 
-def prepare_enjoy(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.Namespace:
+def prepare_enjoy(parser: ZooParser, args: argparse.Namespace) -> argparse.Namespace:
     """``args`` (parsed by RL Zoo's ``enjoy``/``record_video`` parser and the shim's ``-conf``) checked: the
     ``key:value`` flags as dicts, and an experiment-named ``--env`` turned into its ``env_id`` (looked up in
     ``-conf``, or in the packaged file for lapg/distpg); ``-conf`` is removed (RL Zoo's enjoy has none)."""
