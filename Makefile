@@ -18,7 +18,7 @@ MPE2_OLD := 1.1.1
 MPE2_TESTS := tests/test_cooperative_navigation.py tests/test_pettingzoo_api.py tests/test_agent_vec_env.py \
 	tests/test_multi_agent.py
 
-.PHONY: venv install install-test demo test lint docs bench clean lock test-latest test-lowest
+.PHONY: venv install install-test demo test lint docs bench clean lock test-latest test-lowest test-sb3 test-zoo
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -46,6 +46,17 @@ docs:
 test: install-test lint
 	$(BIN)/python -m pytest -q
 	$(MAKE) docs
+
+# SB3's own public-API tests (SB3 2.9.2's, ported in tests/sb3_compat/) on LAPG and DistPG against the installed
+# SB3; `make test` runs them too (they are under tests/)
+test-sb3: install-test
+	$(BIN)/python -m pytest -q -p no:cacheprovider tests/sb3_compat
+
+# RL Zoo's own tests (rl_zoo3 2.9.2's, ported in tests/zoo_compat/) and the shim's, slow cases included; `make test`
+# runs all but the slow cases
+test-zoo: install-test
+	SB3_LAPG_ZOO_SLOW=1 $(BIN)/python -m pytest -q -p no:cacheprovider tests/zoo_compat tests/test_zoo.py \
+		tests/test_zoo_parsing.py
 
 # Regenerate the lock from pyproject.toml's ranges (every extra) and requirements/torch.in, with pip-tools in a venv
 # of its own. torch is written without the local build tag, so that the lock also works where PyPI's build is used.

@@ -26,7 +26,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_lapg.envs import COOPERATIVE_NAVIGATION_ID, cooperative_navigation_v0, register_envs
-from sb3_lapg.envs.cooperative_navigation.checks import MPE2_FIXED_OPTIONS
+from sb3_lapg.envs.cooperative_navigation.checks import MPE2_FIXED_OPTIONS, MPE2_RENDER_ONLY_OPTIONS
 from tests.mpe2_reference import MPE2_VERSION, SIMPLE_SPREAD_NAME, simple_spread
 
 
@@ -141,11 +141,14 @@ def _mpe2_options() -> dict[str, object]:
 
 def test_every_mpe2_option_is_known_and_fixed_at_mpe2s_default() -> None:
     options = _mpe2_options()
-    unknown = set(options) - set(MPE2_FIXED_OPTIONS)
+    unknown = set(options) - set(MPE2_FIXED_OPTIONS) - set(MPE2_RENDER_ONLY_OPTIONS)
     assert not unknown, (f"mpe2 {MPE2_VERSION} ({SIMPLE_SPREAD_NAME}) has options the package neither implements "
                          f"nor refuses: {unknown}")
     for name, default in options.items():
-        assert MPE2_FIXED_OPTIONS[name][0] == default, (name, default)
+        if name in MPE2_RENDER_ONLY_OPTIONS:  # any value: mpe2's drawing only
+            assert isinstance(default, MPE2_RENDER_ONLY_OPTIONS[name]), (name, default)
+        else:
+            assert MPE2_FIXED_OPTIONS[name][0] == default, (name, default)
     if SIMPLE_SPREAD_NAME == "simple_spread_v4":  # v4's new partial-observability options are among them
         assert {"radius", "knn_mode", "terminate_on_success"} <= set(options)
 
@@ -164,6 +167,18 @@ def test_an_mpe2_option_other_than_its_default_is_refused_by_name(name: str) -> 
         gym.make(COOPERATIVE_NAVIGATION_ID, N=2, **{name: other})
     if name in _mpe2_options():  # mpe2 itself takes that value: it is a real option, not a typo
         simple_spread.parallel_env(N=2, **{name: other}).reset(seed=0)
+
+
+@pytest.mark.parametrize("value", [False, True])
+def test_a_render_only_mpe2_option_is_taken_at_either_value(value: bool) -> None:
+    """mpe2's dynamic_rescaling changes only mpe2's drawing (its default changed between 1.1.0 and 1.1.1): either value
+    gives the same world and the same picture here, and a non-bool is refused by name."""
+    plain = cooperative_navigation_v0.parallel_env(N=2, render_mode="rgb_array")
+    given = cooperative_navigation_v0.parallel_env(N=2, render_mode="rgb_array", dynamic_rescaling=value)
+    assert np.array_equal(plain.reset(seed=1)[0]["agent_0"], given.reset(seed=1)[0]["agent_0"])
+    assert np.array_equal(plain.render(), given.render())
+    with pytest.raises(ValueError, match=r"^dynamic_rescaling='yes' is invalid: it must be a bool"):
+        cooperative_navigation_v0.parallel_env(N=2, dynamic_rescaling="yes")
 
 
 def test_an_unknown_keyword_is_still_a_type_error() -> None:

@@ -55,9 +55,8 @@ def check_spawn(low: Any, high: Any) -> tuple[np.ndarray, np.ndarray]:
 
 #: mpe2 ``simple_spread`` constructor options this package does not implement, with the value it reproduces exactly
 #: (mpe2's default for each). Passing that value is accepted and changes nothing; any other value is refused by name.
-#: v3 (mpe2 1.1) has the first six; v4 (mpe2 1.2) adds ``radius`` and ``knn_mode``. Why each is fixed:
+#: v3 (mpe2 1.1) has the first five; v4 (mpe2 1.2) adds ``radius`` and ``knn_mode``. Why each is fixed:
 MPE2_FIXED_OPTIONS: dict[str, tuple[Any, str]] = {
-    "dynamic_rescaling": (True, "the renderer draws mpe2's default screen scaling only"),
     "benchmark_data": (False, "mpe2's benchmark infos are not produced"),
     "curriculum": (False, "the task is the paper's, with no curriculum stages"),
     "terminate_on_success": (False, "episodes run to max_cycles, mpe2's default, and never terminate"),
@@ -68,12 +67,23 @@ MPE2_FIXED_OPTIONS: dict[str, tuple[Any, str]] = {
 }
 
 
+#: mpe2 options that change only mpe2's own pygame drawing, which this package does not reproduce (its renderer is
+#: its own, the same for every value): accepted at any value of their type. mpe2 changed this one's default from
+#: False (1.1.0) to True (1.1.1), so both must be accepted to stay exact against either.
+MPE2_RENDER_ONLY_OPTIONS: dict[str, type] = {"dynamic_rescaling": bool}
+
+
 def check_mpe2_options(options: dict[str, Any]) -> None:
     """Accept mpe2 ``simple_spread`` options at the value reproduced exactly; refuse any other value by name.
 
     A name that is neither ours nor mpe2's is a ``TypeError``, as Python gives for an unknown keyword.
     """
     for name, value in options.items():
+        if name in MPE2_RENDER_ONLY_OPTIONS:
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{name}={short(value)} is invalid: it must be a bool (mpe2's rendering option; this "
+                                 "package's renderer does not depend on it)")
+            continue
         if name not in MPE2_FIXED_OPTIONS:
             raise TypeError(f"cooperative_navigation_v0 got an unexpected keyword argument {name!r}")
         fixed, why = MPE2_FIXED_OPTIONS[name]
