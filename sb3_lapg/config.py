@@ -344,24 +344,30 @@ def check_net_arch(arch: Any, where: str = "policy_kwargs") -> None:
 
 
 # -------------------------------------------------------------------------------------------- imports, values
-def import_class(path: Any, kind: str, where: str) -> Callable[..., Any]:
-    """The class named by the dotted ``path`` for the entry key ``kind`` (``callback``, ``env_wrapper``,
-    ``vec_env_wrapper``): under :data:`IMPORT_PREFIXES`, and a subclass of :data:`IMPORT_KINDS` ``[kind]`` (or, for
-    ``vec_env_wrapper``, one of :data:`VEC_ENV_FACTORIES`), checked before anything from the file is called."""
-    base = IMPORT_KINDS[kind]
+def import_dotted(path: Any, kind: str, where: str, prefixes: tuple[str, ...], base: type) -> Any:
+    """What the dotted ``path`` (the value of the entry key ``kind``) names: a string of public names under one of
+    ``prefixes``, imported only after those checks (a ``ConfigError`` naming ``where``, the key and the value)."""
     if not isinstance(path, str) or "." not in path:
         raise ConfigError(f"{where}: {kind} {short(path)} is not a dotted path such as "
-                          f"'{base.__module__}.{base.__qualname__}'")
-    if not path.startswith(IMPORT_PREFIXES):
-        raise ConfigError(f"{where}: {kind} {short(path)} is outside the allowed packages {list(IMPORT_PREFIXES)}")
+                          f"'{base.__module__}.{base.__qualname__}' (the config names classes, not objects)")
+    if not path.startswith(prefixes):
+        raise ConfigError(f"{where}: {kind} {short(path)} is outside the allowed packages {list(prefixes)}")
     if any(not part.isidentifier() or part.startswith("_") for part in path.split(".")):
         # private names and __main__ modules: importing sb3_lapg.zoo.__main__ would run a program
         raise ConfigError(f"{where}: {kind} {short(path)} is refused: only public names (no leading '_') are allowed")
     module, _, name = path.rpartition(".")
     try:
-        target = getattr(importlib.import_module(module), name)
+        return getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as error:
         raise ConfigError(f"{where}: {kind} {short(path)} cannot be imported ({_one_line(error)})") from None
+
+
+def import_class(path: Any, kind: str, where: str) -> Callable[..., Any]:
+    """The class named by the dotted ``path`` for the entry key ``kind`` (``callback``, ``env_wrapper``,
+    ``vec_env_wrapper``): under :data:`IMPORT_PREFIXES`, and a subclass of :data:`IMPORT_KINDS` ``[kind]`` (or, for
+    ``vec_env_wrapper``, one of :data:`VEC_ENV_FACTORIES`), checked before anything from the file is called."""
+    base = IMPORT_KINDS[kind]
+    target = import_dotted(path, kind, where, IMPORT_PREFIXES, base)
     if kind == "vec_env_wrapper" and path in VEC_ENV_FACTORIES:
         return target
     if not (isinstance(target, type) and issubclass(target, base)):

@@ -18,12 +18,11 @@ Anything else is refused with a :class:`~sb3_lapg.config.ConfigError` that names
 from __future__ import annotations
 
 import ast
-import importlib
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from sb3_lapg.config import IMPORT_KINDS, IMPORT_PREFIXES, ConfigError, parse_policy_kwargs
+from sb3_lapg.config import IMPORT_KINDS, IMPORT_PREFIXES, ConfigError, import_dotted, parse_policy_kwargs
 from sb3_lapg.validation import short
 
 #: the spellings of RL Zoo's ``-params`` (whose ``policy_kwargs`` value is checked as the YAML key is)
@@ -157,18 +156,7 @@ def check_import_path(path: Any, key: str, where: str) -> None:
     dotted path of public names under :data:`PLAIN_IMPORT_PREFIXES` that names a subclass of what ``key`` takes
     (RL Zoo imports it and calls it with the entry's keyword arguments)."""
     base = _import_base(key)
-    if not isinstance(path, str):
-        raise ConfigError(f"{where}: {key} {short(path)} is refused: give a dotted path such as "
-                          f"'{base.__module__}.{base.__qualname__}' (the shim checks names, not objects)")
-    if not path.startswith(PLAIN_IMPORT_PREFIXES):
-        raise ConfigError(f"{where}: {key} {short(path)} is outside the allowed packages {list(PLAIN_IMPORT_PREFIXES)}")
-    if any(not part.isidentifier() or part.startswith("_") for part in path.split(".")):
-        raise ConfigError(f"{where}: {key} {short(path)} is refused: only public names (no leading '_') are allowed")
-    module, _, name = path.rpartition(".")
-    try:
-        target = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as error:
-        raise ConfigError(f"{where}: {key} {short(path)} cannot be imported ({' '.join(str(error).split())})") from None
+    target = import_dotted(path, key, where, PLAIN_IMPORT_PREFIXES, base)
     if not (isinstance(target, type) and issubclass(target, base)):
         raise ConfigError(f"{where}: {key} {short(path)} is refused: it is not a subclass of "
                           f"{base.__module__}.{base.__qualname__}")
