@@ -1,18 +1,31 @@
-"""``CommunicationCallback``: the communication ledger as ``communication.csv``, one row per iteration.
+"""The package's callbacks, in one home (no rl_zoo3 needed; the RL Zoo shim and the CLI use these):
 
-The algorithms log the ``comm/*`` scalars themselves (TensorBoard, stdout, CSV through SB3's logger); this
-callback adds the per-iteration CSV that ``sb3-lapg report`` and ``plot`` read.
+- :class:`CommunicationCallback`: the communication ledger as ``communication.csv``, one row per iteration (the
+  algorithms log the ``comm/*`` scalars themselves; this adds the per-iteration CSV that ``sb3-lapg report`` and
+  ``plot`` read);
+- :class:`IterationEvalCallback`, :class:`IterationCheckpointCallback`: SB3's ``EvalCallback`` and
+  ``CheckpointCallback`` firing after whole iterations (:class:`EveryIterations`): their frequencies are environment
+  steps, an LAPG/DistPG iteration is ``n_steps`` calls of ``num_envs`` sub-envs, and the policy changes only between
+  iterations, so a firing inside a rollout would repeat the last one; a frequency of F environment steps becomes
+  "after every ``max(1, round(F / (num_envs · n_steps)))`` iterations" (a frequency below one iteration warns once);
+- :class:`IterationCheckpoint`: the CLI's resumable checkpoint, saved atomically under one name at iteration
+  boundaries; :class:`ProgressLine`: a progress line every few iterations.
 """
 
 from __future__ import annotations
 
 import csv
 import os
+import sys
+import time
+import warnings
 from typing import Any, TextIO
 
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
 from sb3_lapg.common.ledger import CSV_FIELDS
+from sb3_lapg.fileio import atomic_save
 
 
 class CommunicationCallback(BaseCallback):
@@ -67,3 +80,143 @@ class CommunicationCallback(BaseCallback):
             self._writer.writerows(ledger.csv_rows(self._recorded))
             self._file.flush()
         self._recorded = ledger.n_iterations
+
+
+class IterationFrequencyWarning(UserWarning):
+    """A budget or frequency given in environment steps is smaller than one LAPG/DistPG iteration."""
+
+
+def iteration_size(model: BaseAlgorithm) -> int:
+    """Environment steps of one iteration: ``num_envs`` sub-envs × ``n_steps`` calls."""
+    return int(model.n_envs) * int(model.n_steps)
+
+
+def warn_below_iteration(flag: str, steps: int, model: BaseAlgorithm, consequence: str) -> None:
+    """Warn when ``steps`` (the value of ``flag``) is smaller than one iteration of ``model``."""
+    size = iteration_size(model)
+    if 0 < steps < size:
+        warnings.warn(f"{flag} {steps} is smaller than one iteration ({model.n_envs} sub-envs x n_steps "
+                      f"{model.n_steps} = {size} environment steps): {consequence}", IterationFrequencyWarning,
+                      stacklevel=2)
+
+
+def iterations_between(model: BaseAlgorithm, steps: int, flag: str) -> int:
+    """Whole iterations closest to ``steps`` environment steps (at least 1; warns below one iteration)."""
+    warn_below_iteration(flag, steps, model, "it fires once per iteration")
+    return max(1, round(steps / iteration_size(model)))
+
+
+class EveryIterations:
+    """Mixin for an SB3 callback whose ``_on_step`` acts when ``n_calls % <freq> == 0``: run that check after every
+    ``every_iterations`` completed iterations instead (the wrapped callback's frequency is set to 1 call)."""
+
+    flag = "frequency"
+
+    def _setup_iterations(self, every_steps: int) -> None:
+        self.every_steps = int(every_steps)
+        self.every_iterations = 1
+        self._rollouts = 0  # rollouts collected
+        self._fired_for = 0  # the iteration count of the last firing
+        self._continue = True
+
+    def _init_callback(self) -> None:
+        super()._init_callback()  # type: ignore[misc]
+        self.every_iterations = iterations_between(self.model, self.every_steps, self.flag)  # type: ignore[attr-defined]
+
+    def _on_step(self) -> bool:  # every VecEnv call: only propagate a stop request of the last firing
+        return self._continue
+
+    def _on_rollout_end(self) -> None:
+        self._rollouts += 1
+
+    def _on_rollout_start(self) -> None:  # the previous iteration's update is done
+        self._fire_if_due()
+
+    def _on_training_end(self) -> None:
+        self._fire_if_due()
+        super()._on_training_end()  # type: ignore[misc]
+
+    def _fire_if_due(self) -> None:
+        done = self._rollouts
+        if self._continue and done > self._fired_for and done % self.every_iterations == 0:
+            self._fired_for = done
+            self.num_timesteps = self.model.num_timesteps  # type: ignore[attr-defined]
+            self._continue = bool(super()._on_step())  # type: ignore[misc]
+
+
+class IterationEvalCallback(EveryIterations, EvalCallback):
+    """:class:`~stable_baselines3.common.callbacks.EvalCallback` every ``round(every_steps / iteration)``
+    iterations (``every_steps``: RL Zoo's ``--eval-freq``)."""
+
+    flag = "--eval-freq"
+
+    def __init__(self, eval_env: Any, every_steps: int, **kwargs: Any) -> None:
+        super().__init__(eval_env, eval_freq=1, **kwargs)
+        self._setup_iterations(every_steps)
+
+
+class IterationCheckpointCallback(EveryIterations, CheckpointCallback):
+    """:class:`~stable_baselines3.common.callbacks.CheckpointCallback` every ``round(every_steps / iteration)``
+    iterations (``every_steps``: RL Zoo's ``--save-freq``)."""
+
+    flag = "--save-freq"
+
+    def __init__(self, every_steps: int, save_path: str, **kwargs: Any) -> None:
+        super().__init__(save_freq=1, save_path=save_path, **kwargs)
+        self._setup_iterations(every_steps)
+
+
+class IterationCheckpoint(BaseCallback):
+    """Save the model to ``path`` every ``every`` iterations, atomically (:func:`sb3_lapg.fileio.atomic_save`), at
+    the start of the next rollout, so the file holds θ^{k+1}, the optimizer and the LAPG state after exactly k
+    iterations.
+
+    Not SB3's ``CheckpointCallback``: that one counts calls of ``_on_step`` (VecEnv steps) and so saves during the
+    last step of iteration k's rollout, before ``train()``: its file pairs ``num_timesteps`` of k iterations with
+    θ and a ledger of k − 1, and a run resumed from it would be one iteration off. It also writes a new
+    ``<prefix>_<steps>_steps.zip`` each time (a resume needs one known name) and saves in place, not atomically.
+    """
+
+    def __init__(self, path: str, every: int) -> None:
+        super().__init__()
+        self.path, self.every, self.saved_at = path, every, -1
+
+    def _on_rollout_start(self) -> None:
+        k = self.model.communication.n_iterations
+        if k and k % self.every == 0 and k != self.saved_at:
+            atomic_save(self.model, self.path)
+            self.saved_at = k
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class ProgressLine(BaseCallback):
+    """One line on stderr every ``every`` iterations: iteration, return ("scaled return" when the learners' rewards
+    are scaled), uploads, elapsed time."""
+
+    def __init__(self, label: str, total: int, every: int, return_label: str = "return") -> None:
+        super().__init__()
+        self.label, self.total, self.every, self.return_label = label, total, every, return_label
+        self._start = time.time()
+
+    def _on_rollout_end(self) -> None:
+        self._line(final=False)
+
+    def _on_training_end(self) -> None:
+        self._line(final=True)
+
+    def _line(self, final: bool) -> None:
+        ledger = self.model.communication
+        k = ledger.n_iterations
+        if k and (final or k % self.every == 0):
+            print(f"{self.label}: iteration {k}/{self.total}, {self.return_label} {ledger.mean_returns[-1]:.2f}, "
+                  f"uploads {ledger.total_uploads}, {time.time() - self._start:.0f} s", file=sys.stderr, flush=True)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+__all__ = ["CommunicationCallback", "EveryIterations", "IterationCheckpoint", "IterationCheckpointCallback",
+           "IterationEvalCallback", "IterationFrequencyWarning", "ProgressLine", "iteration_size", "iterations_between",
+           "warn_below_iteration"]

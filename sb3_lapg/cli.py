@@ -21,6 +21,7 @@ import argparse
 import contextlib
 import csv
 import fcntl
+import functools
 import io
 import os
 import sys
@@ -28,13 +29,13 @@ import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, NoReturn
+from typing import Any
 
 import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
-from sb3_lapg.callbacks import CommunicationCallback
+from sb3_lapg.callbacks import CommunicationCallback, IterationCheckpoint, ProgressLine
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
 from sb3_lapg.common.ledger import CSV_FIELDS
 from sb3_lapg.config import (
@@ -48,12 +49,12 @@ from sb3_lapg.config import (
     safe_load,
 )
 from sb3_lapg.fileio import atomic_save, atomic_write
+from sb3_lapg.frontend import EXIT_INTERRUPTED, EXIT_USAGE, OneLineParser
 from sb3_lapg.report import CSV_NAME, read_scaled
 from sb3_lapg.resources import packaged_config
 from sb3_lapg.validation import check_int, short
 
 PROG = "sb3-lapg"
-EXIT_USAGE = 2
 ESTIMATORS = ("gpomdp", "reinforce")
 CHECKPOINT = "checkpoint.zip"
 MODEL = "model.zip"
@@ -65,63 +66,6 @@ MAX_SEED = 2**32 - 1
 #: most --jobs and --torch-threads
 MAX_WORKERS = 1024
 _UNSET = object()
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line instead of a usage block
-        raise ConfigError(f"{self.prog}: {message}")
-
-
-# ------------------------------------------------------------------------------------------------ callbacks
-class IterationCheckpoint(BaseCallback):
-    """Save the model to ``path`` every ``every`` iterations, atomically (:func:`sb3_lapg.fileio.atomic_save`), at
-    the start of the next rollout, so the file holds θ^{k+1}, the optimizer and the LAPG state after exactly k
-    iterations.
-
-    Not SB3's ``CheckpointCallback``: that one counts calls of ``_on_step`` (VecEnv steps) and so saves during the
-    last step of iteration k's rollout, before ``train()``: its file pairs ``num_timesteps`` of k iterations with
-    θ and a ledger of k − 1, and a run resumed from it would be one iteration off. It also writes a new
-    ``<prefix>_<steps>_steps.zip`` each time (a resume needs one known name) and saves in place, not atomically.
-    """
-
-    def __init__(self, path: str, every: int) -> None:
-        super().__init__()
-        self.path, self.every, self.saved_at = path, every, -1
-
-    def _on_rollout_start(self) -> None:
-        k = self.model.communication.n_iterations
-        if k and k % self.every == 0 and k != self.saved_at:
-            atomic_save(self.model, self.path)
-            self.saved_at = k
-
-    def _on_step(self) -> bool:
-        return True
-
-
-class ProgressLine(BaseCallback):
-    """One line on stderr every ``every`` iterations: iteration, return ("scaled return" when the learners' rewards
-    are scaled), uploads, elapsed time."""
-
-    def __init__(self, label: str, total: int, every: int, return_label: str = "return") -> None:
-        super().__init__()
-        self.label, self.total, self.every, self.return_label = label, total, every, return_label
-        self._start = time.time()
-
-    def _on_rollout_end(self) -> None:
-        self._line(final=False)
-
-    def _on_training_end(self) -> None:
-        self._line(final=True)
-
-    def _line(self, final: bool) -> None:
-        ledger = self.model.communication
-        k = ledger.n_iterations
-        if k and (final or k % self.every == 0):
-            print(f"{self.label}: iteration {k}/{self.total}, {self.return_label} {ledger.mean_returns[-1]:.2f}, "
-                  f"uploads {ledger.total_uploads}, {time.time() - self._start:.0f} s", file=sys.stderr, flush=True)
-
-    def _on_step(self) -> bool:
-        return True
 
 
 # ------------------------------------------------------------------------------------------------ one run
@@ -393,8 +337,10 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="LAPG / DistPG experiments from RL-Zoo-style YAML configs.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = OneLineParser(prog=PROG, prog_in_message=True,
+                           description="LAPG / DistPG experiments from RL-Zoo-style YAML configs.")
+    sub = parser.add_subparsers(dest="command", required=True,
+                                parser_class=functools.partial(OneLineParser, prog_in_message=True))
 
     train = sub.add_parser("train", help="train one algorithm on one config entry for one or more seeds")
     train.add_argument("--algo", required=True, choices=sorted(ALGOS), help="lapg or distpg")
@@ -572,7 +518,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(_one_line(error))
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; continue with --resume", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 def _fail(message: str) -> int:

@@ -10,13 +10,13 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from typing import NoReturn
 
 import numpy as np
 import torch as th
 
 from sb3_lapg import LAPG, DistPG
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
+from sb3_lapg.frontend import EXIT_USAGE, ConfigError, OneLineParser
 from sb3_lapg.validation import check_int
 from sb3_lapg.wrappers import make_learner_vec_env
 
@@ -24,12 +24,6 @@ PROG = "python -m sb3_lapg.demo"
 SCALES = (1.0, 0.5, 0.25, 0.1, 0.05)
 #: most iterations the demo runs (each is 5000 env steps per method)
 MAX_ITERATIONS = 10_000
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line and exit status 2, no usage block
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
-        sys.exit(2)
 
 
 def train(cls: type[AggregatedPolicyGradient], iterations: int, seed: int) -> AggregatedPolicyGradient:
@@ -43,8 +37,8 @@ def train(cls: type[AggregatedPolicyGradient], iterations: int, seed: int) -> Ag
     return model.learn(iterations * 1000 * len(SCALES))
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    parser = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=25, help="iterations per method (default 25)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -54,6 +48,15 @@ def main(argv: list[str] | None = None) -> None:
             check_int(flag, value, low, high)
         except ValueError as error:
             parser.error(str(error).replace(f"{flag}=", f"{flag} ", 1))
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = parse(argv)
+    except ConfigError as error:  # one line and exit status 2, no usage block
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
     models = {}
     for cls in (DistPG, LAPG):
         start = time.perf_counter()
@@ -70,7 +73,8 @@ def main(argv: list[str] | None = None) -> None:
         ledger = model.communication
         print(f"{name:>6}: final episode length {np.mean(episodes):6.1f} (max 100, random policy about 22), "
               f"total uploads {ledger.total_uploads:4d} ({ledger.upload_fraction:.0%} of DistPG's)")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -277,9 +277,7 @@ def test_bad_flags_are_one_line(tmp_path: Path, argv: list[str], match: str, cap
     (["--iterations", "many"], "invalid int value: 'many'"),
 ])
 def test_demo_flags_are_one_line(argv: list[str], match: str, capsys) -> None:
-    with pytest.raises(SystemExit) as info:
-        demo_main(argv)
-    assert info.value.code == 2
+    assert demo_main(argv) == 2  # every front end's usage status (sb3_lapg.frontend)
     assert match in one_line_error(capsys, "python -m sb3_lapg.demo")
 
 

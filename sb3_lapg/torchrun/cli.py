@@ -17,6 +17,7 @@ import torch as th
 
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.ledger import CommunicationLedger
+from sb3_lapg.frontend import EXIT_USAGE, OneLineParser
 from sb3_lapg.torchrun.auth import SECRET_ENV, MessageAuth, read_secret
 from sb3_lapg.torchrun.config import ConfigError, RunConfig, build_config
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
@@ -35,16 +36,10 @@ from sb3_lapg.torchrun.transport import CountingTransport, LinkModel
 from sb3_lapg.validation import short
 
 PROG = "sb3_lapg.torchrun"
-EXIT_USAGE = 2
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line, no usage block
-        raise ConfigError(message)
 
 
 def make_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="Distributed LAPG / DistPG over torch.distributed (gloo): rank 0 is "
+    parser = OneLineParser(prog=PROG, description="Distributed LAPG / DistPG over torch.distributed (gloo): rank 0 is "
                      "the controller, ranks 1..M the learners. Launch with torchrun --nproc-per-node M+1.")
     parser.add_argument("--algo", required=True, help="lapg (Algorithm 2) or distpg (Algorithm 1)")
     parser.add_argument("--env", required=True, help="Gymnasium env id of every learner's environment")

@@ -28,8 +28,8 @@ DIST_KEYS = ("reward_scales",)
 Wrapper = tuple[Callable[..., Any], dict[str, Any]]
 
 
-class ConfigError(core_config.ConfigError):
-    """A user mistake in the command line or the config file; its message is one line naming the culprit."""
+#: a user mistake in the command line or the config file (the package's one ConfigError): one line naming the culprit
+ConfigError = core_config.ConfigError
 
 
 @dataclass

@@ -11,11 +11,7 @@ would evaluate, keys and values ``sb3-lapg train`` refuses) is a usage error of 
 from __future__ import annotations
 
 from sb3_lapg.config import ConfigError
-
-#: argparse's status, and the shim's for what it refuses
-EXIT_USAGE = 2
-#: what RL Zoo's uncaught exceptions exit with
-EXIT_ERROR = 1
+from sb3_lapg.frontend import EXIT_ERROR, EXIT_USAGE  # argparse's status; what RL Zoo's uncaught exceptions exit with
 
 
 class ZooError(ConfigError):
