@@ -99,7 +99,7 @@ def main(argv: list[str]) -> int:
     """Play learner rank ``$RANK`` of the run described by the arguments after ``--``, tampering as told."""
     from sb3_lapg.torchrun.auth import read_secret
     from sb3_lapg.torchrun.cli import config_from_args, make_parser
-    from sb3_lapg.torchrun.learner import LearnerStep
+    from sb3_lapg.torchrun.learner import Learner
     from sb3_lapg.torchrun.rendezvous import join_process_group
     from sb3_lapg.torchrun.runner import LearnerExit, LearnerLoop
     from sb3_lapg.torchrun.transport import CountingTransport
@@ -112,7 +112,7 @@ def main(argv: list[str]) -> int:
     th.set_num_threads(config.torch_threads)
     secret = read_secret(args.secret_file)
     auth = MessageAuth(secret)
-    step = LearnerStep(config, rank - 1)
+    step = Learner(config, rank - 1)
     store = join_process_group(rank, 1800.0)
     transport = RogueTransport(CountingTransport(rank), mode, int(from_iteration), auth, rank)
     try:

@@ -23,7 +23,7 @@ from sb3_lapg.torchrun.cli import main
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
 from sb3_lapg.torchrun.factory import SpacesVecEnv, build_model, probe_spaces
 from sb3_lapg.torchrun.launch import free_port
-from sb3_lapg.torchrun.learner import LearnerStep
+from sb3_lapg.torchrun.learner import Learner
 from sb3_lapg.torchrun.protocol import REPORT_NBYTES, header_nbytes, vector_nbytes
 from sb3_lapg.torchrun.runlog import read_rows
 
@@ -235,7 +235,7 @@ def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: l
     """Given the learners' rollouts, the distributed code's decisions and θ are those of LAPG/DistPG.train()."""
     config = config_for(algo, tmp_path, hp=hp)
     initial = Controller(config).model.parameter_vector()
-    learners = [LearnerStep(config, m) for m in range(M)]
+    learners = [Learner(config, m) for m in range(M)]
     states = [learner.local_state() for learner in learners] if learners[0].local_state_size else None
     sim = simulate(config, record=True)
     single = _replay(config, [learner.rollouts for learner in sim.learners], initial, states)

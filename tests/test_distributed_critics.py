@@ -1,6 +1,7 @@
 """Local critics (``baseline="critic"``) in the distributed runner: each learner fits its own V_m; the critic
-states travel only at checkpoints (CRITIC) and on resume (RESTORE), counted as checkpoint traffic, never as gradient
-traffic; a resumed run is bit-identical to an uninterrupted one, critics included; invalid critic states are refused.
+states travel only at checkpoints (LOCAL_STATE) and on resume (RESTORE), counted as checkpoint traffic, never as
+gradient traffic; a resumed run is bit-identical to an uninterrupted one, critics included; invalid critic states are
+refused.
 
 The runs are small (M = 2 CartPole learners, 64 steps each, 6 iterations, a checkpoint every 2).
 """
@@ -21,11 +22,11 @@ from sb3_lapg.torchrun import build_config, simulate
 from sb3_lapg.torchrun.auth import MessageAuth
 from sb3_lapg.torchrun.config import ConfigError
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
-from sb3_lapg.torchrun.learner import LearnerStep
+from sb3_lapg.torchrun.learner import Learner
 from sb3_lapg.torchrun.protocol import (
     FLAG_CHECKPOINT,
     REPORT_NBYTES,
-    TAG_CRITIC,
+    TAG_LOCAL_STATE,
     TAG_RESTORE,
     MessageError,
     Wire,
@@ -71,7 +72,7 @@ def test_critic_state_size_and_round_trip(tmp_path: Path) -> None:
     """A learner's state vector has the controller's S; loading it into another learner makes them bit-equal."""
     config = config_for(tmp_path)
     ctrl = Controller(config)
-    a, b = LearnerStep(config, 0), LearnerStep(config, 1)
+    a, b = Learner(config, 0), Learner(config, 1)
     assert ctrl.local_state_size == a.local_state_size == CRITIC_SIZE
     assert th.isnan(ctrl.model.learner_local_states).all() and ctrl.local_state(0) is None
     state = a.local_state()
@@ -118,7 +119,7 @@ def test_simulated_resume_with_critics_equals_uninterrupted_run(tmp_path: Path) 
         assert state[-2] == 3 * ITERATIONS  # n_epochs Adam steps per iteration: every fit happened once
     assert th.equal(checkpoint_of(tmp_path / "resumed").learner_local_states, theirs.learner_local_states)
     # the critics moved: the comparison is not between untouched initialisations
-    fresh = LearnerStep(config_for(tmp_path / "fresh"), 0).local_state()
+    fresh = Learner(config_for(tmp_path / "fresh"), 0).local_state()
     assert not th.equal(fresh[:97], straight.learners[0].local_state()[:97])
     # control: resuming without the checkpoint's critics (learners keep fresh ones) changes the run
     ctrl = Controller(config_for(tmp_path / "amnesic"), str(tmp_path / "amnesic" / CHECKPOINT))
@@ -163,19 +164,20 @@ def test_critic_state_is_never_gradient_traffic(tmp_path: Path) -> None:
 def test_malformed_critic_messages_are_refused(tmp_path: Path) -> None:
     wire = Wire(MessageAuth(None), n_params=10, rule_size=0, dtype=th.float32, n_steps=N_STEPS, local_state_size=5)
     state = th.tensor([0.1, -0.2, 0.3, 0.4, 1.0], dtype=th.float64)
-    assert th.equal(wire.open_critic(wire.seal_critic(state, TAG_CRITIC, 1, 0, 2), TAG_CRITIC, 1, 0, 2), state)
+    sealed = wire.seal_local_state(state, TAG_LOCAL_STATE, 1, 0, 2)
+    assert th.equal(wire.open_local_state(sealed, TAG_LOCAL_STATE, 1, 0, 2), state)
     short = receive_buffer(wire.critic_nbytes)
     short[:32] = state[:4].view(th.uint8)  # 4 of 5 values arrived
-    with pytest.raises(MessageError, match="CRITIC has 1 non-finite value"):
-        wire.open_critic(short, TAG_CRITIC, 1, 0, 2)
+    with pytest.raises(MessageError, match="LOCAL_STATE has 1 non-finite value"):
+        wire.open_local_state(short, TAG_LOCAL_STATE, 1, 0, 2)
     with pytest.raises(MessageError, match=r"RESTORE has shape \(5,\) and dtype torch.float64, expected \(40,\) uint8"):
-        wire.open_critic(state, TAG_RESTORE, 0, 1, 2)
+        wire.open_local_state(state, TAG_RESTORE, 0, 1, 2)
     with pytest.raises(ValueError, match="float64 of shape"):
-        wire.seal_critic(state.float(), TAG_CRITIC, 1, 0, 2)
+        wire.seal_local_state(state.float(), TAG_LOCAL_STATE, 1, 0, 2)
     # a run without critics refuses critic messages and a HEADER that asks for one
     plain = Wire(MessageAuth(None), n_params=10, rule_size=0, dtype=th.float32, n_steps=N_STEPS)
     with pytest.raises(MessageError, match="keep no local state"):
-        plain.open_critic(th.zeros(40, dtype=th.uint8), TAG_CRITIC, 1, 0, 2)
+        plain.open_local_state(th.zeros(40, dtype=th.uint8), TAG_LOCAL_STATE, 1, 0, 2)
     config = config_for(tmp_path, hp=BASE_HP)
     header = Controller(config).header().with_flags(FLAG_CHECKPOINT)
     plain = Wire(MessageAuth(None), header.theta.numel(), header.rule_state.size, th.float32, N_STEPS)
@@ -183,7 +185,7 @@ def test_malformed_critic_messages_are_refused(tmp_path: Path) -> None:
         plain.open_header(plain.seal_header(header, 1), 1)
     # a finite vector of the right size can still be no critic state: the controller checks its layout
     ctrl = Controller(config_for(tmp_path / "critic"))
-    good = LearnerStep(config_for(tmp_path / "critic"), 0).local_state()
+    good = Learner(config_for(tmp_path / "critic"), 0).local_state()
     ctrl.check_local_state(good)
     negative = good.clone()
     negative[2 * 145] = -1.0  # a second moment (the first of the 145 second moments)
@@ -201,7 +203,7 @@ def test_malformed_critic_messages_are_refused(tmp_path: Path) -> None:
 
 
 class NaNCritic:
-    """A learner's transport whose CRITIC messages (from ``iteration`` on) hold NaN values."""
+    """A learner's transport whose LOCAL_STATE messages (from ``iteration`` on) hold NaN values."""
 
     def __init__(self, inner: Any, rank: int, from_iteration: int) -> None:
         self.inner, self.rank, self.from_iteration, self.sent = inner, rank, from_iteration, 0
@@ -214,7 +216,7 @@ class NaNCritic:
         return self.inner.complete(pending)
 
     def send(self, tensor: th.Tensor, dst: int, tag: int, checkpoint: bool = False) -> Pending:
-        if tag == TAG_CRITIC:
+        if tag == TAG_LOCAL_STATE:
             self.sent += 1
             if self.sent * EVERY >= self.from_iteration:
                 tensor = tensor.clone()
@@ -222,9 +224,9 @@ class NaNCritic:
         return self.inner.send(tensor, dst, tag, checkpoint=checkpoint)
 
 
-def run_loops(config: Any, rogue: int | None = None) -> tuple[Controller, list[Any], list[LearnerStep]]:
+def run_loops(config: Any, rogue: int | None = None) -> tuple[Controller, list[Any], list[Learner]]:
     """The real controller loop and learner loops (threads) over a :class:`MemoryNetwork`, resumed from the
-    checkpoint when ``config.resume``; learner ``rogue`` sends a NaN CRITIC from iteration 4 on."""
+    checkpoint when ``config.resume``; learner ``rogue`` sends a NaN LOCAL_STATE from iteration 4 on."""
     threads_before = th.get_num_threads()
     th.set_num_threads(config.torch_threads)
     network, ctrl = MemoryNetwork(), open_controller(config)
@@ -256,17 +258,17 @@ def run_loops(config: Any, rogue: int | None = None) -> tuple[Controller, list[A
 
 
 def test_controller_refuses_a_non_finite_critic(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
-    """Learner 1's CRITIC of iteration 4 holds a NaN: it is refused with one line naming it, the iteration and the
+    """Learner 1's LOCAL_STATE of iteration 4 holds a NaN: it is refused with one line naming it, the iteration and the
     fault, and treated from then on as a learner that stopped answering; the checkpoint keeps its last valid
     critic (iteration 2's) and nothing non-finite."""
     ctrl, exits, steps = run_loops(config_for(tmp_path / "run"), rogue=1)
     err = capfd.readouterr().err
     complaints = [line for line in err.splitlines() if "sent an invalid" in line]
     assert len(complaints) == 1, err
-    assert "learner 1 (rank 2) sent an invalid CRITIC at iteration 4: CRITIC has 1 non-finite value(s)" in \
+    assert "learner 1 (rank 2) sent an invalid LOCAL_STATE at iteration 4: LOCAL_STATE has 1 non-finite value(s)" in \
         complaints[0], complaints[0]
     assert exits == [0, 0], exits
-    # refused when its CRITIC arrives: its answer to iteration 4 is not used, as if it had missed 4 and after
+    # refused when its LOCAL_STATE arrives: its answer to iteration 4 is not used, as if it had missed 4 and after
     reference = simulate(config_for(tmp_path / "reference"), drop={k: {1} for k in range(4, ITERATIONS + 1)})
     assert th.equal(ctrl.model.parameter_vector(), reference.controller.model.parameter_vector())
     assert th.equal(ctrl.model.lagged_gradients, reference.controller.model.lagged_gradients)
@@ -278,7 +280,7 @@ def test_controller_refuses_a_non_finite_critic(tmp_path: Path, capfd: pytest.Ca
 
 
 def test_loops_with_critics_resume_exactly(tmp_path: Path) -> None:
-    """The real loops (in memory): CRITIC at every checkpoint, RESTORE at the resume, and the run ends where the
+    """The real loops (in memory): LOCAL_STATE at every checkpoint, RESTORE at the resume, and the run ends where the
     simulation ends, critics included."""
     straight = simulate(config_for(tmp_path / "straight"))
     simulate(config_for(tmp_path / "run"), stop_after=3)

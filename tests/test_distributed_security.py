@@ -27,7 +27,7 @@ from sb3_lapg.torchrun.auth import SECRET_ENV, TAG_NBYTES, AuthError, MessageAut
 from sb3_lapg.torchrun.cli import main
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
 from sb3_lapg.torchrun.launch import LocalJob, spawn_local
-from sb3_lapg.torchrun.learner import LearnerStep
+from sb3_lapg.torchrun.learner import Learner
 from sb3_lapg.torchrun.protocol import (
     REPORT_NBYTES,
     TAG_HEADER,
@@ -138,7 +138,7 @@ class MemoryTransport:
 _ROLLOUTS = threading.Lock()
 
 
-class SerialStep(LearnerStep):
+class SerialStep(Learner):
     """Learners in threads share torch's global RNG, which each rollout reseeds: one rollout at a time. And
     OpenMP's thread count is per thread: each learner thread sets the run's, as each learner process does."""
 
@@ -175,7 +175,7 @@ def _run_in_memory(config, rogue: dict[int, str], auth: MessageAuth | None,
         if m in rogue:
             transport = RogueTransport(transport, rogue[m], ROGUE_FROM, mine, m + 1)
 
-        def play(m: int = m, step: LearnerStep = step, transport: Any = transport, mine: MessageAuth = mine) -> None:
+        def play(m: int = m, step: Learner = step, transport: Any = transport, mine: MessageAuth = mine) -> None:
             try:
                 exits[m] = LearnerLoop(config, step, transport, step.rule_size, mine).run()
             except LearnerExit as stop:
@@ -313,7 +313,7 @@ def test_learner_refuses_a_header_with_a_wrong_tag(tmp_path: Path) -> None:
     ctrl = Controller(config)
     controller_wire = Wire(MessageAuth(SECRET), ctrl.n_params, ctrl.rule_size, ctrl.theta_dtype, N_STEPS)
     network.transport(0).send(controller_wire.seal_header(ctrl.header(), 1), 1, TAG_HEADER)
-    step = LearnerStep(config, 0)
+    step = Learner(config, 0)
     with pytest.raises(LearnerExit) as stop:
         LearnerLoop(config, step, network.transport(1), step.rule_size, MessageAuth(SECRET[::-1])).run()
     assert stop.value.code == 1
@@ -500,7 +500,7 @@ def test_same_sample_resume_over_the_real_loops_resends_the_anchors(tmp_path: Pa
 def test_learner_resync_checks_what_it_receives(tmp_path: Path) -> None:
     """A resync's vectors must be finite of shape (P,), and the same-sample innovation needs θ̂_m with it."""
     hp = [f"n_steps={N_STEPS}", "innovation=same_sample"]
-    step = LearnerStep(config_for(tmp_path, hp=hp, algo="lapg"), 0)
+    step = Learner(config_for(tmp_path, hp=hp, algo="lapg"), 0)
     p = step.n_params
     with pytest.raises(ValueError, match="needs θ̂_m"):
         step.resync(th.zeros(p))

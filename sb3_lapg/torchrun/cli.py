@@ -21,7 +21,7 @@ from sb3_lapg.frontend import EXIT_USAGE, OneLineParser
 from sb3_lapg.torchrun.auth import SECRET_ENV, MessageAuth, read_secret
 from sb3_lapg.torchrun.config import ConfigError, RunConfig, build_config
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
-from sb3_lapg.torchrun.learner import LearnerStep
+from sb3_lapg.torchrun.learner import Learner
 from sb3_lapg.torchrun.rendezvous import join_process_group
 from sb3_lapg.torchrun.runlog import TRAFFIC_CSV, RunLog
 from sb3_lapg.torchrun.runner import (
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         # built before the rendezvous, so a user mistake surfaces on every rank at once
         if rank == 0:
             _check_run_dir(config, args.overwrite)
-        role = open_controller(config) if rank == 0 else LearnerStep(config, rank - 1)
+        role = open_controller(config) if rank == 0 else Learner(config, rank - 1)
     except (ConfigError, gym.error.Error, ValueError) as error:
         # ValueError: the algorithm's own argument validation, whose messages name the argument
         return _user_error(_first_line(error), loud)
@@ -222,7 +222,7 @@ def _run_controller(config: RunConfig, controller: Controller, auth: MessageAuth
     _exit_now(0)
 
 
-def _run_learner(config: RunConfig, step: LearnerStep, rank: int, auth: MessageAuth) -> int:
+def _run_learner(config: RunConfig, step: Learner, rank: int, auth: MessageAuth) -> int:
     store = join_process_group(rank, _group_timeout_s(config))
     try:
         code = LearnerLoop(config, step, CountingTransport(rank), step.rule_size, auth, store).run()

@@ -66,7 +66,7 @@ class Controller:
         self.local_state_size = self.model.local_state_size
         if self.local_state_size and tuple(self.model.learner_local_states.shape) != (config.n_learners,
                                                                                       self.local_state_size):
-            # NaN: "not collected yet" (a fresh run, or a checkpoint written before the learners' first CRITIC)
+            # NaN: "not collected yet" (a fresh run, or a checkpoint written before the learners' first LOCAL_STATE)
             self.model.learner_local_states = th.full((config.n_learners, self.local_state_size), float("nan"),
                                                       dtype=th.float64)
 
@@ -117,7 +117,7 @@ class Controller:
             raise MessageError(f"invalid local state: {error}") from None
 
     def store_local_state(self, learner: int, state: th.Tensor) -> None:
-        """Keep learner m's local state (from its CRITIC) for the next checkpoint and a resume."""
+        """Keep learner m's local state (from its LOCAL_STATE) for the next checkpoint and a resume."""
         self.check_local_state(state)
         self.model.learner_local_states[learner] = state
 

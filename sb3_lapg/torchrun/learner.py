@@ -43,7 +43,7 @@ def _torch_rng(seed: int) -> Iterator[None]:
         yield
 
 
-class LearnerStep:
+class Learner:
     """Learner m: its own environment and policy copy, ∇̂_m(θ̂_m), the last gradient it uploaded, θ̂_m, the
     parameters it uploaded at (used by the same-sample innovation), and its local state: with ``baseline="critic"``
     its own critic V_m (fitted here, after the gradient), with ``upload="window_mean"`` its window of gradients since

@@ -2,32 +2,32 @@
 
 Per iteration and learner, point-to-point only (a collective cannot survive a dead rank under gloo):
 
-==========  ==============  ======================================================  ==========================
-message     direction       content                                                 bytes
-==========  ==============  ======================================================  ==========================
-HEADER      controller → m  k, flags, α, the rule's state (LAPG: the D recent        8 · (3 + R) + 4 · P
-                            ‖θ^{k+1−d} − θ^{k−d}‖²), then θ^k
-LAGGED      controller → m  only with ``FLAG_RESYNC``: the controller's ∇̂_m(θ̂_m)     4 · P
-ANCHOR      controller → m  after LAGGED, only with ``innovation="same_sample"``:    4 · P
-                            θ̂_m, the θ^k of m's last applied upload
-REPORT      m → controller  k, the "I upload" flag, timesteps, mean return,         48
-                            ‖δ∇_m^k‖² and the trigger's right-hand side
-PAYLOAD     m → controller  only when m uploads: the innovation δ∇_m^k              4 · P
-RESTORE     controller → m  only with ``FLAG_RESTORE`` (a resumed run): learner m's  8 · S
-                            local state from the checkpoint
-CRITIC      m → controller  only with ``FLAG_CHECKPOINT``: m's local state after    8 · S
-                            iteration k, for the checkpoint
-==========  ==============  ======================================================  ==========================
+===========  ==============  ======================================================  ==========================
+message      direction       content                                                 bytes
+===========  ==============  ======================================================  ==========================
+HEADER       controller → m  k, flags, α, the rule's state (LAPG: the D recent        8 · (3 + R) + 4 · P
+                             ‖θ^{k+1−d} − θ^{k−d}‖²), then θ^k
+LAGGED       controller → m  only with ``FLAG_RESYNC``: the controller's ∇̂_m(θ̂_m)     4 · P
+ANCHOR       controller → m  after LAGGED, only with ``innovation="same_sample"``:    4 · P
+                             θ̂_m, the θ^k of m's last applied upload
+REPORT       m → controller  k, the "I upload" flag, timesteps, mean return,         48
+                             ‖δ∇_m^k‖² and the trigger's right-hand side
+PAYLOAD      m → controller  only when m uploads: the innovation δ∇_m^k              4 · P
+RESTORE      controller → m  only with ``FLAG_RESTORE`` (a resumed run): learner m's  8 · S
+                             local state from the checkpoint
+LOCAL_STATE  m → controller  only with ``FLAG_CHECKPOINT``: m's local state after    8 · S
+                             iteration k, for the checkpoint
+===========  ==============  ======================================================  ==========================
 
 P is the number of actor parameters (θ), R the size of the rule's state (D for LAPG, 0 for DistPG); θ and the
 gradients travel in the policy's dtype (4 bytes for float32). S is the size of one learner's local state
 (:meth:`~sb3_lapg.common.base_class.AggregatedPolicyGradient.local_state_vector`: with ``baseline="critic"`` its
 critic's parameters, Adam's moments and step counts; with ``upload="window_mean"`` its window's gradient sum and
-count; float64, so that float32 values travel exactly); RESTORE and CRITIC are checkpoint traffic, counted
+count; float64, so that float32 values travel exactly); RESTORE and LOCAL_STATE are checkpoint traffic, counted
 apart from the gradient traffic (they never carry a gradient, and the ledger never sees them). A skipped upload
 costs one 48-byte REPORT and no gradient bytes. Each message type has its own tag, and messages of one tag between
 two ranks arrive in order, so a late message is recognised by the k it carries (REPORT) or by the REPORT it follows
-(PAYLOAD, CRITIC).
+(PAYLOAD, LOCAL_STATE).
 
 With a shared secret (:mod:`~sb3_lapg.torchrun.auth`) every message is followed by its 32-byte HMAC tag.
 :class:`Wire` seals and opens the messages and checks what can be checked from a message alone (its size,
@@ -48,7 +48,7 @@ TAG_HEADER = 1
 TAG_LAGGED = 2
 TAG_REPORT = 3
 TAG_PAYLOAD = 4
-TAG_CRITIC = 5
+TAG_LOCAL_STATE = 5
 TAG_RESTORE = 6
 TAG_ANCHOR = 7
 
@@ -56,7 +56,7 @@ FLAG_FORCE_UPLOAD = 1  # k = 1 of Algorithm 2: every learner uploads
 FLAG_RESYNC = 2  # a LAGGED (and, same-sample innovation, an ANCHOR) message follows: the learner's ∇̂_m(θ̂_m)
 #                 (and θ̂_m) are replaced by the controller's
 FLAG_STOP = 4  # training is over: the learner exits
-FLAG_CHECKPOINT = 8  # iteration k is checkpointed: after its REPORT (and PAYLOAD) the learner sends a CRITIC
+FLAG_CHECKPOINT = 8  # iteration k is checkpointed: after its REPORT (and PAYLOAD) the learner sends a LOCAL_STATE
 FLAG_RESTORE = 16  # a RESTORE message follows (after LAGGED): the learner's local state is replaced by the checkpoint's
 _CRITIC_FLAGS = FLAG_CHECKPOINT | FLAG_RESTORE
 _ALL_FLAGS = FLAG_FORCE_UPLOAD | FLAG_RESYNC | FLAG_STOP | _CRITIC_FLAGS
@@ -145,7 +145,7 @@ def unpack_report(buffer: th.Tensor) -> Report:
 
 
 def critic_nbytes(local_state_size: int) -> int:
-    """Bytes of a CRITIC or RESTORE message: S float64 values."""
+    """Bytes of a LOCAL_STATE or RESTORE message: S float64 values."""
     return 8 * local_state_size
 
 
@@ -229,9 +229,9 @@ class Wire:
     def seal_report(self, report: Report, sender: int) -> th.Tensor:
         return self.auth.seal(as_bytes(pack_report(report)), TAG_REPORT, sender, 0, report.iteration)
 
-    def seal_critic(self, state: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
-        """A CRITIC (``kind=TAG_CRITIC``, learner → controller) or RESTORE (``TAG_RESTORE``) message of iteration k:
-        a float64 local state's raw bytes."""
+    def seal_local_state(self, state: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
+        """A LOCAL_STATE (``kind=TAG_LOCAL_STATE``, learner → controller) or RESTORE (``TAG_RESTORE``) message of
+        iteration k: a float64 local state's raw bytes."""
         if state.dtype != th.float64 or tuple(state.shape) != (self.local_state_size,):
             raise ValueError(f"a learner's local state must be float64 of shape ({self.local_state_size},); got "
                              f"{tuple(state.shape)} {state.dtype}")
@@ -270,11 +270,11 @@ class Wire:
             raise MessageError(f"{what} has {bad} non-finite value(s) of {vector.numel()}")
         return vector
 
-    def open_critic(self, message: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
-        """The finite float64 ``(S,)`` local state of a CRITIC or RESTORE message of iteration k (its layout is
+    def open_local_state(self, message: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:
+        """The finite float64 ``(S,)`` local state of a LOCAL_STATE or RESTORE message of iteration k (its layout is
         checked by :meth:`~sb3_lapg.common.base_class.AggregatedPolicyGradient.check_local_state` where it is
         used)."""
-        what = "CRITIC" if kind == TAG_CRITIC else "RESTORE"
+        what = "LOCAL_STATE" if kind == TAG_LOCAL_STATE else "RESTORE"
         if self.local_state_size == 0:
             raise MessageError(f"a {what} message in a run whose learners keep no local state")
         message = self._body(message, self.critic_nbytes, what)

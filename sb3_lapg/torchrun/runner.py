@@ -1,5 +1,5 @@
 """The per-iteration protocol: the controller's and the learners' loops over :class:`CountingTransport`, and the
-single-process simulation that drives the same :class:`Controller` and :class:`LearnerStep` without a transport.
+single-process simulation that drives the same :class:`Controller` and :class:`Learner` without a transport.
 
 Controller, iteration k (learners it considers *in*):
 
@@ -11,9 +11,9 @@ Controller, iteration k (learners it considers *in*):
    A learner whose connection failed is *dead* (gloo cannot reconnect a rank within a process group).
 3. The update of :meth:`Controller.update`, a CSV row, a checkpoint every ``checkpoint_every`` iterations.
 
-A learner may keep state the controller does not know, its *local state* (:class:`LearnerStep`): its critic V_m with
+A learner may keep state the controller does not know, its *local state* (:class:`Learner`): its critic V_m with
 ``baseline="critic"``, its window of gradients since its last upload with ``upload="window_mean"``. Then a HEADER of
-an iteration that will be checkpointed carries ``FLAG_CHECKPOINT``, and each learner answers with a CRITIC message
+an iteration that will be checkpointed carries ``FLAG_CHECKPOINT``, and each learner answers with a LOCAL_STATE message
 (its local state) after its REPORT and PAYLOAD; the controller keeps the last one of each learner and writes them
 into the checkpoint. The first HEADER of a resumed run carries ``FLAG_RESTORE`` and a RESTORE message with the
 learner's local state of the checkpoint. Both are counted as checkpoint traffic, apart from the gradient traffic.
@@ -50,7 +50,7 @@ from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.torchrun.auth import SECRET_ENV, AuthError, MessageAuth
 from sb3_lapg.torchrun.config import RunConfig
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller, IterationResult
-from sb3_lapg.torchrun.learner import LearnerStep
+from sb3_lapg.torchrun.learner import Learner
 from sb3_lapg.torchrun.protocol import (
     FLAG_CHECKPOINT,
     FLAG_FORCE_UPLOAD,
@@ -58,9 +58,9 @@ from sb3_lapg.torchrun.protocol import (
     FLAG_RESYNC,
     FLAG_STOP,
     TAG_ANCHOR,
-    TAG_CRITIC,
     TAG_HEADER,
     TAG_LAGGED,
+    TAG_LOCAL_STATE,
     TAG_PAYLOAD,
     TAG_REPORT,
     TAG_RESTORE,
@@ -116,9 +116,9 @@ class _Channel:
     report: Report | None = None  # a REPORT whose PAYLOAD is awaited
     asked: int = 0  # k of the last HEADER sent: the only iteration it may report on
     forced: bool = False  # whether that HEADER forced the upload
-    critic_due: bool = False  # whether that HEADER asked for a CRITIC after the REPORT (and PAYLOAD)
+    critic_due: bool = False  # whether that HEADER asked for a LOCAL_STATE after the REPORT (and PAYLOAD)
     restore: bool = False  # whether the next HEADER restores the learner's local state (a resumed run)
-    innovation: th.Tensor | None = None  # a PAYLOAD whose CRITIC is awaited
+    innovation: th.Tensor | None = None  # a PAYLOAD whose LOCAL_STATE is awaited
     answered: bool = True  # whether that HEADER was answered (no answer is due before the first HEADER)
     sends: list[Pending] = field(default_factory=list)
 
@@ -154,9 +154,9 @@ class ControllerLoop:
     # ---- receiving
     def _post(self, m: int, kind: str) -> None:
         ch = self.channels[m]
-        if kind == "critic":
+        if kind == "local_state":
             ch.expect = kind
-            ch.pending = self.transport.recv(receive_buffer(self.wire.critic_nbytes), ch.rank, TAG_CRITIC,
+            ch.pending = self.transport.recv(receive_buffer(self.wire.critic_nbytes), ch.rank, TAG_LOCAL_STATE,
                                              notify=self.events, token=m, checkpoint=True)
             return
         if kind == "report":
@@ -169,7 +169,7 @@ class ControllerLoop:
     def _handle(self, m: int, k: int, waiting: set[int], reports: dict[int, Report],
                 innovations: dict[int, th.Tensor], critics: dict[int, th.Tensor]) -> None:
         """Consume learner m's finished receive and post the next one: REPORT, then PAYLOAD if it uploads, then
-        CRITIC if the HEADER asked for it; the answer counts once its last message arrived."""
+        LOCAL_STATE if the HEADER asked for it; the answer counts once its last message arrived."""
         ch = self.channels[m]
         if ch.state == "dead" or ch.pending is None or not ch.pending.done.is_set():
             return
@@ -192,7 +192,7 @@ class ControllerLoop:
             elif ch.expect == "payload":
                 ch.innovation = self.wire.open_vector(data, TAG_PAYLOAD, ch.rank, 0, ch.report.iteration)
             else:
-                critic = self.wire.open_critic(data, TAG_CRITIC, ch.rank, 0, ch.report.iteration)
+                critic = self.wire.open_local_state(data, TAG_LOCAL_STATE, ch.rank, 0, ch.report.iteration)
                 self.ctrl.check_local_state(critic)
         except (AuthError, MessageError) as error:
             self._refuse(m, k, waiting, kind, error)
@@ -201,8 +201,8 @@ class ControllerLoop:
         if ch.expect == "report" and report.uploaded:
             self._post(m, "payload")
             return
-        if ch.expect != "critic" and ch.critic_due:
-            self._post(m, "critic")
+        if ch.expect != "local_state" and ch.critic_due:
+            self._post(m, "local_state")
             return
         ch.report, ch.innovation, ch.answered = None, None, True
         self._post(m, "report")
@@ -260,7 +260,7 @@ class ControllerLoop:
                     self._send(m, self.wire.seal_vector(self.ctrl.anchor(m), TAG_ANCHOR, 0, ch.rank, k), TAG_ANCHOR)
                 ch.synced = True
             if restore is not None:
-                self._send(m, self.wire.seal_critic(restore, TAG_RESTORE, 0, ch.rank, k), TAG_RESTORE)
+                self._send(m, self.wire.seal_local_state(restore, TAG_RESTORE, 0, ch.rank, k), TAG_RESTORE)
             ch.restore = False
             ch.critic_due = bool(header.flags & FLAG_CHECKPOINT)
             # an upload is forced at k = 1 and, with a staleness bound, for a learner silent for D̄ iterations
@@ -384,7 +384,7 @@ class LearnerExit(Exception):
 
 
 class LearnerLoop:
-    """Rank m + 1's side: wait for a HEADER, run :meth:`LearnerStep.step`, send REPORT and maybe PAYLOAD.
+    """Rank m + 1's side: wait for a HEADER, run :meth:`Learner.step`, send REPORT and maybe PAYLOAD.
 
     :param config: the run configuration.
     :param step: the learner.
@@ -394,7 +394,7 @@ class LearnerLoop:
     :param store: the rendezvous store, asked for :data:`FINISHED_KEY` when the controller is lost (``None``: none).
     """
 
-    def __init__(self, config: RunConfig, step: LearnerStep, transport: CountingTransport, rule_size: int,
+    def __init__(self, config: RunConfig, step: Learner, transport: CountingTransport, rule_size: int,
                  auth: MessageAuth | None = None, store: Any = None) -> None:
         self.config = config
         self.step = step
@@ -473,7 +473,7 @@ class LearnerLoop:
                                                       checkpoint=True)
                 raw = self._await(restore_pending, "RESTORE")
                 k = header.iteration
-                state = self._open(lambda raw=raw, k=k: wire.open_critic(raw, TAG_RESTORE, 0, self.rank, k),
+                state = self._open(lambda raw=raw, k=k: wire.open_local_state(raw, TAG_RESTORE, 0, self.rank, k),
                                    "RESTORE")
                 try:
                     self.step.restore_local_state(state)
@@ -493,8 +493,8 @@ class LearnerLoop:
                     wire.seal_vector(innovation, TAG_PAYLOAD, self.rank, 0, header.iteration), 0, TAG_PAYLOAD))
             if header.flags & FLAG_CHECKPOINT:  # the local state after iteration k, for the controller's checkpoint
                 self.sends.append(self.transport.send(
-                    wire.seal_critic(self.step.local_state(), TAG_CRITIC, self.rank, 0, header.iteration), 0,
-                    TAG_CRITIC, checkpoint=True))
+                    wire.seal_local_state(self.step.local_state(), TAG_LOCAL_STATE, self.rank, 0, header.iteration), 0,
+                    TAG_LOCAL_STATE, checkpoint=True))
 
 
 # --------------------------------------------------------------------------------------------- simulation
@@ -503,14 +503,14 @@ class SimulationResult:
     """A simulated run: the controller (its model holds θ, the ledger, ...) and the learners."""
 
     controller: Controller
-    learners: list[LearnerStep]
+    learners: list[Learner]
     results: list[IterationResult]
     traffic: list[Traffic]
 
 
 def simulate(config: RunConfig, record: bool = False, stop_after: int | None = None,
              drop: dict[int, set[int]] | None = None, auth: MessageAuth | None = None) -> SimulationResult:
-    """The same :class:`Controller` and :class:`LearnerStep` code in one process, without a transport.
+    """The same :class:`Controller` and :class:`Learner` code in one process, without a transport.
 
     Messages go through :func:`pack_header` / :func:`unpack_header` (exact round trips) and are counted with the
     sizes the transport would count, so ``traffic.csv`` has the same byte and message columns as a distributed
@@ -541,7 +541,7 @@ class SimulatedLinks:
     :param auth: the message authentication whose tags are computed and counted (``None``: no secret).
     """
 
-    def __init__(self, ctrl: Controller, learners: list[LearnerStep], link: LinkModel,
+    def __init__(self, ctrl: Controller, learners: list[Learner], link: LinkModel,
                  drop: dict[int, set[int]] | None, auth: MessageAuth | None = None) -> None:
         self.ctrl, self.learners, self.link, self.drop = ctrl, learners, link, drop or {}
         fresh = ctrl.iterations_done == 0
@@ -576,8 +576,8 @@ class SimulatedLinks:
                 learner.resync(wire.open_vector(lagged, TAG_LAGGED, 0, rank, k), anchor)
                 self.synced[m] = True
             if restore is not None:
-                message = carry("down", wire.seal_critic(restore, TAG_RESTORE, 0, rank, k), checkpoint=True)
-                learner.restore_local_state(wire.open_critic(message, TAG_RESTORE, 0, rank, k))
+                message = carry("down", wire.seal_local_state(restore, TAG_RESTORE, 0, rank, k), checkpoint=True)
+                learner.restore_local_state(wire.open_local_state(message, TAG_RESTORE, 0, rank, k))
             self.restore[m] = False
             report, innovation = learner.step(opened)
             reports[m] = wire.open_report(carry("up", wire.seal_report(report, rank)), rank)
@@ -585,8 +585,9 @@ class SimulatedLinks:
                 payload = carry("up", wire.seal_vector(innovation, TAG_PAYLOAD, rank, 0, k))
                 innovations[m] = wire.open_vector(payload, TAG_PAYLOAD, rank, 0, k)
             if opened.flags & FLAG_CHECKPOINT:
-                message = carry("up", wire.seal_critic(learner.local_state(), TAG_CRITIC, rank, 0, k), checkpoint=True)
-                critics[m] = wire.open_critic(message, TAG_CRITIC, rank, 0, k)
+                message = carry("up", wire.seal_local_state(learner.local_state(), TAG_LOCAL_STATE, rank, 0, k),
+                                checkpoint=True)
+                critics[m] = wire.open_local_state(message, TAG_LOCAL_STATE, rank, 0, k)
         self.traffic.append(traffic)
         return Exchange(reports, innovations, traffic, critics)
 
@@ -594,7 +595,7 @@ class SimulatedLinks:
 def _simulate(config: RunConfig, record: bool, stop_after: int | None,
               drop: dict[int, set[int]] | None, auth: MessageAuth | None) -> SimulationResult:
     ctrl = open_controller(config)
-    learners = [LearnerStep(config, m, record=record) for m in range(config.n_learners)]
+    learners = [Learner(config, m, record=record) for m in range(config.n_learners)]
     log = RunLog(config.logdir, ctrl.iterations_done, logger_formats(config))
     ctrl.model.set_logger(log.logger)
     links = SimulatedLinks(ctrl, learners, LinkModel.from_flags(config.link_latency_ms, config.link_bandwidth_mbps),
