@@ -42,7 +42,7 @@ from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
 from sb3_lapg.common.rollouts import EpisodeRollouts
-from sb3_lapg.common.rounds import LearnerStepResult, RoundResult, Uploads, log_entropy, log_round, optimizer_step
+from sb3_lapg.common.rounds import AppliedUploads, LearnerStepResult, Uploads, log_entropy, log_round, optimizer_step
 from sb3_lapg.common.rules import CommunicationRule, Decision
 from sb3_lapg.common.train_mode import check_train_mode_layers, update_running_statistics
 from sb3_lapg.common.user_warnings import find_user_stacklevel
@@ -388,7 +388,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         return gradients.same_sample_gradients(self.policy, self._setting.log_prob, batch,
                                                self._check_anchors(anchors), self.estimator, self.rule.is_clip)
 
-    def apply_uploads(self, uploads: Uploads, learning_rate: float) -> RoundResult:
+    def apply_uploads(self, uploads: Uploads, learning_rate: float) -> AppliedUploads:
         """The controller's side of iteration k (eqs. (11)–(12)), given what the learners sent.
 
         Checks that everything is finite before any state changes (else :class:`NonFiniteError`, and nothing
@@ -421,7 +421,8 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         self.communication.record(uploaded, self.num_timesteps, uploads.mean_return)
         log_round(self.logger, self.communication, uploads, learning_rate, float(aggregate.norm()), self._n_updates,
                   self.rule.per_episode_gradients)
-        return RoundResult(k, uploaded, step_sq_norm, float(aggregate.norm()))
+        return AppliedUploads(k, uploaded, step_sq_norm, float(aggregate.norm()))
 
-__all__ = ["BASELINES", "AggregatedPolicyGradient", "LearnerStepResult", "RoundResult", "Uploads", "baseline_kind",
+
+__all__ = ["BASELINES", "AggregatedPolicyGradient", "LearnerStepResult", "AppliedUploads", "Uploads", "baseline_kind",
            "episode_horizon", "rule_hyperparameter"]

@@ -63,7 +63,7 @@ class Uploads:
 
 
 @dataclass
-class RoundResult:
+class AppliedUploads:
     """What :meth:`AggregatedPolicyGradient.apply_uploads` did.
 
     :param iteration: k.
