@@ -1,6 +1,21 @@
 """SB3's tests run short rollouts: LAPG's warnings about episodes cut by the end of a rollout are noise here."""
 
 import pytest
+import stable_baselines3
+
+#: the SB3 release these tests come from (README.md); an older SB3 lacks APIs they import (e.g. ConstantSchedule,
+#: which SB3 2.6 lacks), so under it they are not collected, and the header says so (make test-lowest installs SB3 2.6)
+PORTED_FROM = (2, 9)
+INSTALLED = tuple(int(part) for part in stable_baselines3.__version__.split(".")[:2])
+if INSTALLED < PORTED_FROM:
+    collect_ignore_glob = ["test_*.py"]
+
+
+def pytest_report_header(config: pytest.Config) -> list[str]:
+    if INSTALLED < PORTED_FROM:
+        return [f"tests/sb3_compat: not collected, SB3 {stable_baselines3.__version__} is older than the port's 2.9"]
+    return []
+
 
 _ROLLOUT_WARNINGS = ("ignore:sub-env .* completed no episode", "ignore:.* steps belong to an episode cut",
                      "ignore:No learner has uploaded", "ignore:n_episodes=")
