@@ -3,18 +3,18 @@
 import pytest
 import stable_baselines3
 
-#: the SB3 release these tests come from (README.md); an older SB3 lacks APIs they import (e.g. ConstantSchedule,
-#: which SB3 2.6 lacks), so under it they are not collected, and the header says so (make test-lowest installs SB3 2.6)
+#: the SB3 release these tests come from (README.md); an older SB3 lacks APIs they import (SB3 2.6, which make
+#: test-lowest installs, lacks ConstantSchedule), so under it they are not collected, and the run's summary says so
 PORTED_FROM = (2, 9)
 INSTALLED = tuple(int(part) for part in stable_baselines3.__version__.split(".")[:2])
 if INSTALLED < PORTED_FROM:
     collect_ignore_glob = ["test_*.py"]
 
 
-def pytest_report_header(config: pytest.Config) -> list[str]:
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:  # shown with -q too
     if INSTALLED < PORTED_FROM:
-        return [f"tests/sb3_compat: not collected, SB3 {stable_baselines3.__version__} is older than the port's 2.9"]
-    return []
+        terminalreporter.write_line(f"tests/sb3_compat: not collected, SB3 {stable_baselines3.__version__} is older "
+                                    "than the port's 2.9")
 
 
 _ROLLOUT_WARNINGS = ("ignore:sub-env .* completed no episode", "ignore:.* steps belong to an episode cut",

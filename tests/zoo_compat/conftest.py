@@ -26,12 +26,15 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 # data/ holds the port's env package and config files (test_env.py is an env, not a test module)
 collect_ignore = ["data"]
 
-#: without the zoo extra (rl_zoo3, optuna) nothing here can run: the files are not collected, and the header says so
+#: without the zoo extra (rl_zoo3, optuna) nothing here can run: the files are not collected, and the run's summary
+#: says so
 MISSING = [name for name in ("rl_zoo3", "optuna") if importlib.util.find_spec(name) is None]
 if MISSING:
     collect_ignore_glob = ["test_*.py"]
 
 
-def pytest_report_header(config: pytest.Config) -> list[str]:
-    return [f"tests/zoo_compat: not collected, {', '.join(MISSING)} not installed (the zoo extra)"] if MISSING else []
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:  # shown with -q too
+    if MISSING:
+        terminalreporter.write_line(f"tests/zoo_compat: not collected, {', '.join(MISSING)} not installed (the zoo "
+                                    "extra)")
 
