@@ -100,6 +100,7 @@ bench: install-test
 	$(BIN)/python benchmarks/bench_throughput.py
 	$(BIN)/python benchmarks/bench_env.py
 	$(BIN)/python benchmarks/bench_cartpole_lapg.py
+	$(BIN)/python benchmarks/bench_profile.py
 
 clean:
 	rm -rf $(VENV) .venv-latest .venv-lowest .venv-lock docs/_build .pytest_cache .ruff_cache
