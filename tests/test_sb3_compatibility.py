@@ -168,6 +168,10 @@ def test_batch_norm_trains_and_predict_leaves_it_alone() -> None:
 def test_batch_norm_with_per_episode_gradients_is_refused() -> None:
     with pytest.raises(ValueError, match="sigma2='batch' is not supported with batch-norm layers"):
         batch_norm_model(LAPG, sigma2="batch")
+    model = batch_norm_model(LAPG)  # set on a built model: refused too, and the rule keeps its value
+    with pytest.raises(ValueError, match="sigma2='batch' is not supported with batch-norm layers"):
+        model.sigma2 = "batch"
+    assert model.sigma2 == model.rule.sigma2 == 0.0 and not model.rule.per_episode_gradients
 
 
 def test_dropout_is_announced() -> None:

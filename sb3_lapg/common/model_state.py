@@ -14,6 +14,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_lapg.common.critics import LocalCritics, critic_settings
 from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.common.legacy import FILE_VERSION
+from sb3_lapg.common.train_mode import check_per_episode_gradients
 from sb3_lapg.validation import short
 
 
@@ -32,7 +33,15 @@ def rule_hyperparameter(name: str, doc: str = "") -> property:
             self._rule_kwargs = self.rule_class.validate({**self._rule_kwargs, name: value})
         else:
             ledger = self.__dict__.get("communication")
+            previous = getattr(rule, name)
             rule.configure(trained=ledger is not None and ledger.n_iterations > 0, **{name: value})
+            policy = self.__dict__.get("policy")
+            if policy is not None:
+                try:  # the constructor's check of the policy's layers, for the new value
+                    check_per_episode_gradients(policy, rule.per_episode_gradients)
+                except ValueError:
+                    rule.configure(**{name: previous})
+                    raise
 
     return property(get, set_, doc=doc or f"The rule's ``{name}`` (``model.rule.{name}``).")
 

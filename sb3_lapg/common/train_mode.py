@@ -88,16 +88,22 @@ def update_running_statistics(policy: Any, observations: Any) -> None:
             dropout.training = True
 
 
+def check_per_episode_gradients(policy: nn.Module, per_episode_gradients: bool) -> None:
+    """Refuse per-episode gradients (``sigma2="batch"``) with batch-norm layers (see :func:`check_train_mode_layers`);
+    also called when the rule's hyper-parameter is set on a built model."""
+    if per_episode_gradients and any(isinstance(m, _BatchNorm) for m in policy.modules()):
+        raise ValueError("sigma2='batch' is not supported with batch-norm layers in the policy: its per-episode "
+                         "gradients would normalise each episode by its own statistics; use a number for sigma2 "
+                         "(docs: troubleshooting, Batch normalisation and dropout)")
+
+
 def check_train_mode_layers(policy: nn.Module, per_episode_gradients: bool) -> None:
     """Refuse batch-norm layers where the per-learner gradient is not the one above, and say that dropout is off.
 
     The variance estimate (LAPG's ``sigma2="batch"``) takes one gradient per episode, each from a forward pass over
     one padded episode, whose statistics would be the episode's (and its padding's), not the learner's rollout's.
     """
-    if per_episode_gradients and any(isinstance(m, _BatchNorm) for m in policy.modules()):
-        raise ValueError("sigma2='batch' is not supported with batch-norm layers in the policy: its per-episode "
-                         "gradients would normalise each episode by its own statistics; use a number for sigma2 "
-                         "(docs: troubleshooting, Batch normalisation and dropout)")
+    check_per_episode_gradients(policy, per_episode_gradients)
     if any(isinstance(m, _Dropout) and m.p > 0 for m in policy.modules()):
         warnings.warn("the policy's dropout layers are off in the per-learner gradients (each gradient is the score "
                       "of the policy that sampled the actions, which has no dropout); docs: troubleshooting, Batch "
