@@ -38,7 +38,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack, VecNormalize
 
 from sb3_lapg.common.base_class import AggregatedPolicyGradient, baseline_kind
-from sb3_lapg.common.critics import critic_settings
+from sb3_lapg.common.critics import resolve_critic_kwargs
 from sb3_lapg.distpg import DistPG
 from sb3_lapg.envs import COOPERATIVE_NAVIGATION_ID, cooperative_navigation_v0
 from sb3_lapg.lapg import LAPG
@@ -444,7 +444,7 @@ def check_hyperparam(key: str, value: Any) -> Any:
         if not isinstance(value, dict) or "activation_fn" in value:
             raise ValueError(f"{key}={short(value)} is invalid: it must be a mapping of net_arch, learning_rate, "
                              "n_epochs, time_feature, leave_one_out, horizon")
-        critic_settings(value)
+        resolve_critic_kwargs(value)
         return value
     if kind == "str":
         if not isinstance(value, str):

@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_lapg.common import gradients
 from sb3_lapg.common.batch import LearnerBatch
-from sb3_lapg.common.critics import LocalCritics, critic_inputs, critic_settings, fit_on_rollout
+from sb3_lapg.common.critics import LocalCritics, critic_inputs, fit_on_rollout, resolve_critic_kwargs
 from sb3_lapg.common.env_info import BASELINES, baseline_kind, episode_horizon, pettingzoo_conversion
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.estimators import ESTIMATORS, Estimator
@@ -100,7 +100,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         check_choice("estimator", estimator, ESTIMATORS)
         baseline_kind(baseline)
         if critic_kwargs is not None:
-            critic_settings(critic_kwargs)
+            resolve_critic_kwargs(critic_kwargs)
         check_choice("setting", setting, SETTINGS)
         if n_episodes is not None:
             check_int("n_episodes", n_episodes, minimum=1, maximum=n_steps)

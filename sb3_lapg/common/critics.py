@@ -28,27 +28,27 @@ CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, 
 SCALE_MOMENTUM = 0.1
 
 
-def critic_settings(critic_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+def resolve_critic_kwargs(critic_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     """``critic_kwargs`` completed with :data:`CRITIC_DEFAULTS` and checked (each error names the key)."""
     given = dict(critic_kwargs or {})
     allowed = {*CRITIC_DEFAULTS, "activation_fn", "horizon"}
     unknown = set(given) - allowed
     if unknown:
         raise ValueError(f"critic_kwargs has unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
-    settings = {**CRITIC_DEFAULTS, "activation_fn": nn.Tanh, **given}
-    arch = settings["net_arch"]
+    resolved = {**CRITIC_DEFAULTS, "activation_fn": nn.Tanh, **given}
+    arch = resolved["net_arch"]
     if not isinstance(arch, (list, tuple)) or len(arch) > 16:
         raise ValueError(f"critic_kwargs['net_arch']={short(arch)} is invalid: a list of at most 16 layer widths")
-    settings["net_arch"] = [check_int(f"critic_kwargs['net_arch'][{i}]", w, 1, 65_536) for i, w in enumerate(arch)]
-    settings["learning_rate"] = check_real("critic_kwargs['learning_rate']", settings["learning_rate"], 0.0,
+    resolved["net_arch"] = [check_int(f"critic_kwargs['net_arch'][{i}]", w, 1, 65_536) for i, w in enumerate(arch)]
+    resolved["learning_rate"] = check_real("critic_kwargs['learning_rate']", resolved["learning_rate"], 0.0,
                                            low_open=True)
-    settings["n_epochs"] = check_int("critic_kwargs['n_epochs']", settings["n_epochs"], 1, 10_000)
-    if "horizon" in settings:
-        settings["horizon"] = check_int("critic_kwargs['horizon']", settings["horizon"], 1, MAX_N_STEPS)
+    resolved["n_epochs"] = check_int("critic_kwargs['n_epochs']", resolved["n_epochs"], 1, 10_000)
+    if "horizon" in resolved:
+        resolved["horizon"] = check_int("critic_kwargs['horizon']", resolved["horizon"], 1, MAX_N_STEPS)
     for key in ("time_feature", "time_left", "loss_feature", "leave_one_out"):
-        if not isinstance(settings[key], (bool, np.bool_)):
-            raise ValueError(f"critic_kwargs['{key}']={short(settings[key])} is invalid: True or False")
-    return settings
+        if not isinstance(resolved[key], (bool, np.bool_)):
+            raise ValueError(f"critic_kwargs['{key}']={short(resolved[key])} is invalid: True or False")
+    return resolved
 
 
 class LocalCritics(nn.Module):

@@ -11,7 +11,7 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_lapg.common.critics import LocalCritics, critic_settings
+from sb3_lapg.common.critics import LocalCritics, resolve_critic_kwargs
 from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.common.legacy import FILE_VERSION
 from sb3_lapg.common.train_mode import check_per_episode_gradients
@@ -69,15 +69,15 @@ class ModelState:
         self.rule = rule
 
     def _setup_critics(self) -> None:
-        settings = critic_settings(self.critic_kwargs)
+        resolved = resolve_critic_kwargs(self.critic_kwargs)
         if getattr(self, "critic_horizon", None) is None:  # fixed at the first set-up, saved with the model
-            self.critic_horizon = settings.pop("horizon", None) or episode_horizon(self.env, self.n_steps)
+            self.critic_horizon = resolved.pop("horizon", None) or episode_horizon(self.env, self.n_steps)
             # saved with the model, so that a later default cannot change a loaded critic's parametrisation
             self.critic_kwargs = {**(self.critic_kwargs or {}),
-                                  **{k: settings[k] for k in ("time_left", "loss_feature")}}
-        settings["horizon"] = self.critic_horizon
+                                  **{k: resolved[k] for k in ("time_left", "loss_feature")}}
+        resolved["horizon"] = self.critic_horizon
         self.critics = LocalCritics(self.n_learners, self.observation_space, gamma=self.gamma,
-                                    **settings).to(self.device)
+                                    **resolved).to(self.device)
 
     @classmethod
     def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto",

@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_lapg.envs import cooperative_navigation_v0
 from sb3_lapg.wrappers.reward_scale import LearnerRewardScale
 
-#: the world settings copied from the Gymnasium sub-envs by :func:`agent_learners`
+#: the world parameters copied from the Gymnasium sub-envs by :func:`agent_learners`
 WORLD_ATTRIBUTES = ("N", "local_ratio", "max_cycles", "continuous_actions", "reward_coefs", "collision_penalty",
                     "spawn_low", "spawn_high")
 
@@ -41,7 +41,7 @@ def learner_reward_scales(venv: VecEnv, reward_scales: Sequence[float]) -> Learn
 def agent_learners(venv: VecEnv) -> VecEnv:
     """Replace a VecEnv of B Cooperative Navigation worlds by the agent-grouped VecEnv over B worlds.
 
-    The world settings (``N``, ``reward_coefs``, ``max_cycles``, ...) are read from sub-env 0 (made from
+    The world parameters (``N``, ``reward_coefs``, ``max_cycles``, ...) are read from sub-env 0 (made from
     ``sb3_lapg/CooperativeNavigation-v0`` with the entry's ``env_kwargs``) and the base seed from the VecEnv's
     pending seeds, so copy c is seeded ``seed + c`` as ``make_vec_env`` seeds sub-env c. The given VecEnv is
     closed. The learners are then the N agents (``cooperative_navigation_v0.agent_vec_env``).
@@ -50,16 +50,16 @@ def agent_learners(venv: VecEnv) -> VecEnv:
     """
     try:
         mode = venv.get_attr("reward_mode", [0])[0]
-        settings = {name: venv.get_attr(name, [0])[0] for name in WORLD_ATTRIBUTES}
+        world = {name: venv.get_attr(name, [0])[0] for name in WORLD_ATTRIBUTES}
     except AttributeError as error:
         raise ValueError("agent_learners needs sub-envs made from sb3_lapg/CooperativeNavigation-v0; "
                          f"{type(venv).__name__} has no {error}") from None
     for name in ("reward_coefs", "spawn_low", "spawn_high"):
-        settings[name] = [float(v) for v in settings[name]]
+        world[name] = [float(v) for v in world[name]]
     seeds = getattr(venv, "_seeds", None) or [None]
     n_copies = venv.num_envs
     venv.close()
-    agents = cooperative_navigation_v0.agent_vec_env(n_copies=n_copies, reward=mode, **settings)
+    agents = cooperative_navigation_v0.agent_vec_env(n_copies=n_copies, reward=mode, **world)
     if seeds[0] is not None:
         agents.seed(int(seeds[0]))
     return agents
