@@ -23,6 +23,7 @@ from sb3_lapg.torchrun.auth import MessageAuth
 from sb3_lapg.torchrun.config import ConfigError
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
 from sb3_lapg.torchrun.learner import Learner
+from sb3_lapg.torchrun.loopback import LoopbackNetwork, SerialLearner
 from sb3_lapg.torchrun.protocol import (
     FLAG_CHECKPOINT,
     REPORT_NBYTES,
@@ -40,7 +41,6 @@ from sb3_lapg.torchrun.runner import ControllerLoop, LearnerExit, LearnerLoop, o
 from sb3_lapg.torchrun.transport import Pending
 from tests.model_files import rewrite_torch_variables
 from tests.test_distributed import PAPER, PAPER_RULE, masks, torchrun
-from tests.test_distributed_security import MemoryNetwork, SerialStep
 
 M = 2
 N_STEPS = 64
@@ -225,13 +225,13 @@ class NaNCritic:
 
 
 def run_loops(config: Any, rogue: int | None = None) -> tuple[Controller, list[Any], list[Learner]]:
-    """The real controller loop and learner loops (threads) over a :class:`MemoryNetwork`, resumed from the
+    """The real controller loop and learner loops (threads) over a :class:`LoopbackNetwork`, resumed from the
     checkpoint when ``config.resume``; learner ``rogue`` sends a NaN LOCAL_STATE from iteration 4 on."""
     threads_before = th.get_num_threads()
     th.set_num_threads(config.torch_threads)
-    network, ctrl = MemoryNetwork(), open_controller(config)
+    network, ctrl = LoopbackNetwork(), open_controller(config)
     exits: list[Any] = [None] * M
-    steps = [SerialStep(config, m) for m in range(M)]
+    steps = [SerialLearner(config, m) for m in range(M)]
 
     def play(m: int) -> None:
         transport: Any = network.transport(m + 1)
@@ -269,7 +269,7 @@ def test_controller_refuses_a_non_finite_critic(tmp_path: Path, capfd: pytest.Ca
         complaints[0], complaints[0]
     assert exits == [0, 0], exits
     # refused when its LOCAL_STATE arrives: its answer to iteration 4 is not used, as if it had missed 4 and after
-    reference = simulate(config_for(tmp_path / "reference"), drop={k: {1} for k in range(4, ITERATIONS + 1)})
+    reference = simulate(config_for(tmp_path / "reference"), lose={1: 4})
     assert th.equal(ctrl.model.parameter_vector(), reference.controller.model.parameter_vector())
     assert th.equal(ctrl.model.lagged_gradients, reference.controller.model.lagged_gradients)
     saved = checkpoint_of(tmp_path / "run")

@@ -3,8 +3,8 @@ optional shared secret authenticates every message, and a single-host launch lis
 
 Rogue learners are the package's own :class:`LearnerLoop` behind a :class:`~tests.rogue_rank.RogueTransport` that
 tampers with what it sends. In-process runs connect the real controller and learner loops through
-:class:`MemoryNetwork`; real runs start one rank as ``tests/rogue_rank.py`` next to the package's ranks. The
-independent reference of a run with a refused learner is :func:`simulate` with that learner dropped from the
+:class:`LoopbackNetwork`; real runs start one rank as ``tests/rogue_rank.py`` next to the package's ranks. The
+independent reference of a run with a refused learner is :func:`simulate` with that learner's link cut from the
 same iteration on: θ, the lagged gradients and the ledger must be bit-identical.
 """
 
@@ -14,7 +14,6 @@ import os
 import sys
 import threading
 import time
-from collections import defaultdict, deque
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +27,7 @@ from sb3_lapg.torchrun.cli import main
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
 from sb3_lapg.torchrun.launch import LocalJob, spawn_local
 from sb3_lapg.torchrun.learner import Learner
+from sb3_lapg.torchrun.loopback import LoopbackNetwork, SerialLearner
 from sb3_lapg.torchrun.protocol import (
     REPORT_NBYTES,
     TAG_HEADER,
@@ -41,7 +41,6 @@ from sb3_lapg.torchrun.protocol import (
 )
 from sb3_lapg.torchrun.runlog import RunLog, read_rows
 from sb3_lapg.torchrun.runner import ControllerLoop, LearnerExit, LearnerLoop, open_controller
-from sb3_lapg.torchrun.transport import PeerLost, Pending, Traffic
 from tests.rogue_rank import MODES, RogueTransport
 from tests.test_distributed import PAPER
 
@@ -60,98 +59,10 @@ def config_for(logdir: Path, n_learners: int = 2, hp: list[str] | None = None, a
                         hp=DISTPG_HP if hp is None else hp, logdir=str(logdir), **options)
 
 
-# ------------------------------------------------------------------------------------ in-process network
-class MemoryNetwork:
-    """Point-to-point messages between ranks in one process, FIFO per (sender, receiver, tag) as gloo's. As with
-    gloo, a message shorter than the posted buffer fills its beginning and leaves the rest as it was; a longer
-    one fails the receive (gloo aborts the process)."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.queued: dict[tuple[int, int, int], deque[th.Tensor]] = defaultdict(deque)
-        self.posted: dict[tuple[int, int, int], deque[tuple[Pending, Any]]] = defaultdict(deque)
-
-    def transport(self, rank: int) -> MemoryTransport:
-        return MemoryTransport(self, rank)
-
-    @staticmethod
-    def _fill(pending: Pending, message: th.Tensor, callback: Any) -> None:
-        target = pending.tensor.view(-1).view(th.uint8)
-        if message.numel() > target.numel():
-            pending.error = RuntimeError(f"Received data size doesn't match expected size: {message.numel()} vs "
-                                         f"{target.numel()}")
-        else:
-            target[: message.numel()] = message
-        pending.done.set()
-        if callback is not None:
-            callback()
-
-    def deliver(self, src: int, dst: int, tag: int, message: th.Tensor) -> None:
-        with self.lock:
-            waiting = self.posted[(src, dst, tag)]
-            if not waiting:
-                self.queued[(src, dst, tag)].append(message)
-                return
-            pending, callback = waiting.popleft()
-        self._fill(pending, message, callback)
-
-    def post(self, src: int, dst: int, tag: int, pending: Pending, callback: Any) -> None:
-        with self.lock:
-            queued = self.queued[(src, dst, tag)]
-            if not queued:
-                self.posted[(src, dst, tag)].append((pending, callback))
-                return
-            message = queued.popleft()
-        self._fill(pending, message, callback)
-
-
-class MemoryTransport:
-    """The interface of :class:`~sb3_lapg.torchrun.transport.CountingTransport` over a :class:`MemoryNetwork`."""
-
-    def __init__(self, network: MemoryNetwork, rank: int) -> None:
-        self.network, self.rank, self.traffic = network, rank, Traffic()
-        self.sent, self.received = ("down", "up") if rank == 0 else ("up", "down")
-
-    def send(self, tensor: th.Tensor, dst: int, tag: int, checkpoint: bool = False) -> Pending:
-        message = tensor.detach().cpu().contiguous().view(-1).view(th.uint8).clone()
-        self.traffic.add(self.sent, message.numel(), checkpoint=checkpoint)
-        pending = Pending(dst, tag, message, checkpoint)
-        pending.done.set()
-        self.network.deliver(self.rank, dst, tag, message)
-        return pending
-
-    def recv(self, tensor: th.Tensor, src: int, tag: int, notify: Any = None, token: Any = None,
-             checkpoint: bool = False) -> Pending:
-        pending = Pending(src, tag, tensor, checkpoint)
-        callback = None if notify is None else (lambda: notify.put(pending if token is None else token))
-        self.network.post(src, self.rank, tag, pending, callback)
-        return pending
-
-    def complete(self, pending: Pending) -> th.Tensor:
-        if pending.error is not None:
-            raise PeerLost(str(pending.error))
-        self.traffic.add(self.received, pending.tensor.numel() * pending.tensor.element_size(),
-                         checkpoint=pending.checkpoint)
-        return pending.tensor
-
-
-_ROLLOUTS = threading.Lock()
-
-
-class SerialStep(Learner):
-    """Learners in threads share torch's global RNG, which each rollout reseeds: one rollout at a time. And
-    OpenMP's thread count is per thread: each learner thread sets the run's, as each learner process does."""
-
-    def step(self, header):  # type: ignore[no-untyped-def]
-        with _ROLLOUTS:
-            th.set_num_threads(self.config.torch_threads)
-            return super().step(header)
-
-
 def run_in_memory(config, rogue: dict[int, str], auth: MessageAuth | None = None,
                   learner_auth: dict[int, MessageAuth] | None = None,
                   exits: list[Any] | None = None) -> tuple[Controller, list[Any]]:
-    """The real controller loop (this thread) and learner loops (threads) over a :class:`MemoryNetwork`;
+    """The real controller loop (this thread) and learner loops (threads) over a :class:`LoopbackNetwork`;
     ``rogue[m]`` tampers learner m's messages from :data:`ROGUE_FROM` on. Returns the controller and each learner's
     exit status (or its :class:`LearnerExit`), also written into ``exits`` when given (for runs that raise)."""
     threads_before = th.get_num_threads()
@@ -164,12 +75,12 @@ def run_in_memory(config, rogue: dict[int, str], auth: MessageAuth | None = None
 
 def _run_in_memory(config, rogue: dict[int, str], auth: MessageAuth | None,
                    learner_auth: dict[int, MessageAuth] | None, exits: list[Any]) -> tuple[Controller, list[Any]]:
-    network = MemoryNetwork()
+    network = LoopbackNetwork()
     ctrl = open_controller(config)  # a fresh controller, or the checkpoint's with config.resume
     exits[:] = [None] * config.n_learners
     threads = []
     for m in range(config.n_learners):
-        step = SerialStep(config, m)
+        step = SerialLearner(config, m)
         mine = (learner_auth or {}).get(m, auth) or MessageAuth(None)
         transport: Any = network.transport(m + 1)
         if m in rogue:
@@ -226,7 +137,7 @@ def test_rogue_learner_is_refused_and_never_applied(mode: str, tmp_path: Path,
     assert len(complaints) == 1 and "learner 1 (rank 2)" in complaints[0], err
     assert EXPECTED_COMPLAINT[mode] in complaints[0], complaints[0]
     assert exits == [0, 0], exits
-    reference = simulate(config_for(tmp_path / "reference"), drop={k: {1} for k in range(ROGUE_FROM, ITERATIONS + 1)})
+    reference = simulate(config_for(tmp_path / "reference"), lose={1: ROGUE_FROM})
     model = ctrl.model
     assert_same_state(model, reference.controller.model)
     assert bool(th.isfinite(model.parameter_vector()).all())
@@ -309,7 +220,7 @@ def test_read_secret(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: py
 def test_learner_refuses_a_header_with_a_wrong_tag(tmp_path: Path) -> None:
     """A learner whose secret differs from the controller's exits with status 1 and says why."""
     config = config_for(tmp_path)
-    network = MemoryNetwork()
+    network = LoopbackNetwork()
     ctrl = Controller(config)
     controller_wire = Wire(MessageAuth(SECRET), ctrl.n_params, ctrl.rule_size, ctrl.theta_dtype, N_STEPS)
     network.transport(0).send(controller_wire.seal_header(ctrl.header(), 1), 1, TAG_HEADER)
@@ -423,7 +334,7 @@ def test_rogue_ranks_over_gloo_on_loopback(tmp_path: Path, jobs: list[LocalJob])
     assert "learner 1 (rank 2) sent an invalid PAYLOAD at iteration 2: PAYLOAD has 1 non-finite value(s)" in err, err
     assert "learner 2 (rank 3) sent an invalid REPORT at iteration 2: REPORT: timesteps 1000000000000.0" in err, err
     reference = simulate(config_for(tmp_path / "reference", n_learners=3),
-                         drop={k: {1, 2} for k in range(2, ITERATIONS + 1)})
+                         lose={1: 2, 2: 2})
     saved = Controller(config_for(logdir, n_learners=3), str(logdir / CHECKPOINT)).model
     assert_same_state(saved, reference.controller.model)
     assert bool(th.isfinite(saved.parameter_vector()).all())
@@ -442,7 +353,7 @@ def test_forged_tags_over_gloo_are_refused(tmp_path: Path, jobs: list[LocalJob])
     codes = job.wait(WAIT_S)
     assert codes == [0, 0, 0], (codes, job.output(0)[-3000:], job.output(2)[-2000:])
     assert "learner 1 (rank 2) sent an invalid REPORT at iteration 2: its HMAC tag does not verify" in job.output(0)
-    reference = simulate(config_for(tmp_path / "reference"), drop={k: {1} for k in range(2, ITERATIONS + 1)},
+    reference = simulate(config_for(tmp_path / "reference"), lose={1: 2},
                          auth=MessageAuth(SECRET))
     saved = Controller(config_for(logdir), str(logdir / CHECKPOINT)).model
     assert_same_state(saved, reference.controller.model)

@@ -30,8 +30,8 @@ from sb3_lapg.torchrun.runner import (
     LearnerLoop,
     logger_formats,
     open_controller,
-    simulate,
 )
+from sb3_lapg.torchrun.simulation import simulate
 from sb3_lapg.torchrun.transport import CountingTransport, LinkModel
 from sb3_lapg.validation import short
 

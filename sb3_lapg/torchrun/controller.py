@@ -13,7 +13,7 @@ from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.fileio import atomic_save
 from sb3_lapg.torchrun.config import ConfigError, RunConfig
 from sb3_lapg.torchrun.factory import SpacesVecEnv, build_model, probe_spaces
-from sb3_lapg.torchrun.protocol import FLAG_CHECKPOINT, FLAG_FORCE_UPLOAD, Header, MessageError, Report
+from sb3_lapg.torchrun.protocol import FLAG_CHECKPOINT, FLAG_FORCE_UPLOAD, FLAG_STOP, Header, MessageError, Report
 
 CHECKPOINT = "checkpoint.zip"
 
@@ -105,6 +105,12 @@ class Controller:
         return Header(self.iterations_done + 1, flags, alpha, model.rule.state_vector(),
                       model.parameter_vector().cpu())
 
+    def stop_header(self) -> Header:
+        """The HEADER that ends the run (``FLAG_STOP``): no iteration follows, so no learning rate is computed (a
+        schedule asked past the end of training could give a negative value)."""
+        return Header(self.iterations_done + 1, FLAG_STOP, 0.0, self.model.rule.state_vector(),
+                      self.model.parameter_vector().cpu())
+
     def lagged(self, learner: int) -> th.Tensor:
         """The controller's ∇̂_m(θ̂_m) of learner m (sent on a resync)."""
         return self.model.lagged_gradient(learner)
@@ -148,7 +154,8 @@ class Controller:
         innovation_sq, threshold = np.full(n, np.nan), np.full(n, np.nan)
         for learner, report in reports.items():
             innovation_sq[learner], threshold[learner] = report.innovation_sq, report.threshold
-        mean_return = float(np.mean([r.mean_return for r in reports.values()])) if reports else float("nan")
+        # in learner order, not arrival order: the same float sum whatever order the answers came in
+        mean_return = float(np.mean([reports[m].mean_return for m in sorted(reports)])) if reports else float("nan")
         model.num_timesteps += sum(report.timesteps for report in reports.values())
         # uploads the rule's staleness bound forced (the learners decided with the same broadcast rule state)
         forced = model.rule.forced(np.arange(n)) & uploaded & ~(innovation_sq >= threshold)

@@ -1,5 +1,5 @@
-"""The per-iteration protocol: the controller's and the learners' loops over :class:`CountingTransport`, and the
-single-process simulation that drives the same :class:`Controller` and :class:`Learner` without a transport.
+"""The per-iteration protocol: the controller's and the learners' loops over :class:`CountingTransport` (or, in the
+single-process simulation of :mod:`~sb3_lapg.torchrun.simulation`, over its in-process transport).
 
 Controller, iteration k (learners it considers *in*):
 
@@ -71,7 +71,7 @@ from sb3_lapg.torchrun.protocol import (
     receive_buffer,
 )
 from sb3_lapg.torchrun.runlog import RunLog
-from sb3_lapg.torchrun.transport import CountingTransport, LinkModel, PeerLost, Pending, Traffic
+from sb3_lapg.torchrun.transport import CountingTransport, PeerLost, Pending, Traffic
 
 #: how long the controller waits for its last messages (STOP) to be taken before it exits
 STOP_GRACE_S = 10.0
@@ -298,8 +298,9 @@ class ControllerLoop:
                  f"{self.config.learner_timeout_s:g}; using its last uploaded gradient")
         return Exchange(reports, innovations, self.transport.traffic.minus(before), critics)
 
-    def iteration(self) -> IterationResult:
-        return controller_iteration(self.ctrl, self.log, self.config, self.exchange)
+    def iteration(self, checkpoint: bool = False) -> IterationResult:
+        """One iteration (:func:`controller_iteration`); ``checkpoint``: write a checkpoint after it in any case."""
+        return controller_iteration(self.ctrl, self.log, self.config, self.exchange, checkpoint)
 
     def run(self) -> None:
         """Iterate until the budget is spent, then STOP. A refused update (:class:`NonFiniteError`) stops the
@@ -319,7 +320,7 @@ class ControllerLoop:
         if self.store is not None:
             with contextlib.suppress(Exception):  # the store is a convenience for the learners' exit status
                 self.store.set(FINISHED_KEY, str(self.ctrl.iterations_done))
-        header = self.ctrl.header().with_flags(FLAG_STOP)
+        header = self.ctrl.stop_header()
         for m, ch in enumerate(self.channels):
             if ch.state != "dead":
                 self._send(m, self.wire.seal_header(header, ch.rank), TAG_HEADER)
@@ -497,118 +498,4 @@ class LearnerLoop:
                     TAG_LOCAL_STATE, checkpoint=True))
 
 
-# --------------------------------------------------------------------------------------------- simulation
-@dataclass
-class SimulationResult:
-    """A simulated run: the controller (its model holds θ, the ledger, ...) and the learners."""
-
-    controller: Controller
-    learners: list[Learner]
-    results: list[IterationResult]
-    traffic: list[Traffic]
-
-
-def simulate(config: RunConfig, record: bool = False, stop_after: int | None = None,
-             drop: dict[int, set[int]] | None = None, auth: MessageAuth | None = None) -> SimulationResult:
-    """The same :class:`Controller` and :class:`Learner` code in one process, without a transport.
-
-    Messages go through :func:`pack_header` / :func:`unpack_header` (exact round trips) and are counted with the
-    sizes the transport would count, so ``traffic.csv`` has the same byte and message columns as a distributed
-    run without faults; the link model's delay is computed, not slept.
-
-    :param config: the run configuration (``config.resume`` resumes from ``logdir/checkpoint.zip``).
-    :param record: keep the learners' rollouts (``learners[m].rollouts``).
-    :param stop_after: stop after this many iterations in all (a checkpoint is written), as a crash would.
-    :param drop: ``{iteration: learners}`` that miss that iteration (fault injection: treated as out, resync next).
-    :param auth: message authentication: its tags are computed, checked and counted as on the wire.
-    """
-    threads = th.get_num_threads()
-    th.set_num_threads(config.torch_threads)  # as each rank does: results are then bit-identical to a real run
-    try:
-        return _simulate(config, record, stop_after, drop, auth)
-    finally:
-        th.set_num_threads(threads)
-
-
-class SimulatedLinks:
-    """The learners' side of :func:`controller_iteration` in one process: every HEADER, REPORT and PAYLOAD goes
-    through the wire format and is counted as the transport would count it.
-
-    :param ctrl: the controller (for resync payloads).
-    :param learners: the learners, in order.
-    :param link: the link model whose delay is computed, not slept.
-    :param drop: ``{iteration: learners}`` that miss that iteration.
-    :param auth: the message authentication whose tags are computed and counted (``None``: no secret).
-    """
-
-    def __init__(self, ctrl: Controller, learners: list[Learner], link: LinkModel,
-                 drop: dict[int, set[int]] | None, auth: MessageAuth | None = None) -> None:
-        self.ctrl, self.learners, self.link, self.drop = ctrl, learners, link, drop or {}
-        fresh = ctrl.iterations_done == 0
-        self.synced = [fresh] * len(learners)
-        self.restore = [not fresh and ctrl.local_state(m) is not None for m in range(len(learners))]
-        self.traffic: list[Traffic] = []
-        self.wire = Wire(auth or MessageAuth(None), ctrl.n_params, ctrl.rule_size, ctrl.theta_dtype,
-                         ctrl.config.n_steps, ctrl.local_state_size)
-
-    def __call__(self, header: Header) -> Exchange:
-        traffic, link, wire, k = Traffic(), self.link, self.wire, header.iteration
-        reports, innovations, critics = {}, {}, {}
-
-        def carry(direction: str, message: th.Tensor, checkpoint: bool = False) -> th.Tensor:
-            traffic.add(direction, message.numel(), link.delay(message.numel()), checkpoint)
-            return message
-
-        for m, learner in enumerate(self.learners):
-            rank = m + 1
-            if m in self.drop.get(k, set()):
-                self.synced[m] = False
-                continue
-            restore = self.ctrl.local_state(m) if self.restore[m] else None
-            flags = (0 if self.synced[m] else FLAG_RESYNC) | (0 if restore is None else FLAG_RESTORE)
-            opened = wire.open_header(carry("down", wire.seal_header(header.with_flags(flags), rank)), rank)
-            if not self.synced[m]:
-                lagged = carry("down", wire.seal_vector(self.ctrl.lagged(m), TAG_LAGGED, 0, rank, k))
-                anchor = None
-                if self.ctrl.same_sample:
-                    sealed_anchor = carry("down", wire.seal_vector(self.ctrl.anchor(m), TAG_ANCHOR, 0, rank, k))
-                    anchor = wire.open_vector(sealed_anchor, TAG_ANCHOR, 0, rank, k)
-                learner.resync(wire.open_vector(lagged, TAG_LAGGED, 0, rank, k), anchor)
-                self.synced[m] = True
-            if restore is not None:
-                message = carry("down", wire.seal_local_state(restore, TAG_RESTORE, 0, rank, k), checkpoint=True)
-                learner.restore_local_state(wire.open_local_state(message, TAG_RESTORE, 0, rank, k))
-            self.restore[m] = False
-            report, innovation = learner.step(opened)
-            reports[m] = wire.open_report(carry("up", wire.seal_report(report, rank)), rank)
-            if innovation is not None:
-                payload = carry("up", wire.seal_vector(innovation, TAG_PAYLOAD, rank, 0, k))
-                innovations[m] = wire.open_vector(payload, TAG_PAYLOAD, rank, 0, k)
-            if opened.flags & FLAG_CHECKPOINT:
-                message = carry("up", wire.seal_local_state(learner.local_state(), TAG_LOCAL_STATE, rank, 0, k),
-                                checkpoint=True)
-                critics[m] = wire.open_local_state(message, TAG_LOCAL_STATE, rank, 0, k)
-        self.traffic.append(traffic)
-        return Exchange(reports, innovations, traffic, critics)
-
-
-def _simulate(config: RunConfig, record: bool, stop_after: int | None,
-              drop: dict[int, set[int]] | None, auth: MessageAuth | None) -> SimulationResult:
-    ctrl = open_controller(config)
-    learners = [Learner(config, m, record=record) for m in range(config.n_learners)]
-    log = RunLog(config.logdir, ctrl.iterations_done, logger_formats(config))
-    ctrl.model.set_logger(log.logger)
-    links = SimulatedLinks(ctrl, learners, LinkModel.from_flags(config.link_latency_ms, config.link_bandwidth_mbps),
-                           drop, auth)
-    results = []
-    try:
-        while not ctrl.done and (stop_after is None or ctrl.iterations_done < stop_after):
-            last = stop_after is not None and ctrl.iterations_done + 1 == stop_after
-            results.append(controller_iteration(ctrl, log, config, links, checkpoint=last))
-    finally:
-        log.close()
-    return SimulationResult(ctrl, learners, results, links.traffic)
-
-
-__all__ = ["ControllerLoop", "Exchange", "LearnerExit", "LearnerLoop", "SimulatedLinks", "SimulationResult",
-           "controller_iteration", "open_controller", "simulate"]
+__all__ = ["ControllerLoop", "Exchange", "LearnerExit", "LearnerLoop", "controller_iteration", "open_controller"]
