@@ -21,6 +21,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
 from torch.func import functional_call, vjp, vmap
 
+from sb3_lapg.common import joint_gradients
 from sb3_lapg.common.batch import LearnerBatch
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.estimators import Estimator, batched_gradients
@@ -159,6 +160,9 @@ def same_sample_gradients(policy: BasePolicy, setting_log_prob: SettingLogProb, 
     :param batch: the batch, built with ``importance=True``.
     :param anchors: ``(M, P)`` θ̂_m of every learner, in the policy's dtype and device.
     """
+    if joint_gradients.supports(policy, batch):  # the joint policy: one pass per distinct θ̂_m, no torch.func
+        grads = joint_gradients.same_sample_gradients(policy, batch, anchors, estimator, is_clip)
+        return learner_means(grads, batch, anchors.shape[0])[0]
     log_prob, observations = log_prob_function(policy, setting_log_prob, batch)  # preprocessed once for both passes
     weights = importance_weights(policy, log_prob, observations, batch, anchors, estimator, is_clip)
     names = [name for name, _ in policy.named_parameters()]

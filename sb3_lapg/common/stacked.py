@@ -126,18 +126,29 @@ class StackedMLP(nn.Module):
         :param output_grad: maps the output ``(K, B, out)`` to ∂f_r/∂output ``(K, B, out)``.
         :return: the output ``(K, B, out)``, each layer's input ``(K, B, in_l)`` and ∂f_r/∂z_l ``(K, B, out_l)``.
         """
-        with th.enable_grad():
-            h = x.detach().requires_grad_(True)
-            inputs, pre = [], []
-            for i, layer in enumerate(self.layers):
-                inputs.append(h.detach())
-                z = th.baddbmm(layer.bias.detach().unsqueeze(1), h, layer.weight.detach())
-                pre.append(z)
-                h = self.activation(z) if i < len(self.layers) - 1 else z
-            out = h.detach()
-            g_out = output_grad(out)
-            deltas = list(th.autograd.grad(h, pre[:-1], g_out)) if len(pre) > 1 else []
-        return out, inputs, [*deltas, g_out]
+        return backprop_rows_at([layer.weight for layer in self.layers], [layer.bias for layer in self.layers],
+                                self.activation, x, output_grad)
+
+
+def backprop_rows_at(
+    weights: Sequence[th.Tensor], biases: Sequence[th.Tensor], activation: Callable[[th.Tensor], th.Tensor],
+    x: th.Tensor, output_grad: Callable[[th.Tensor], th.Tensor],
+) -> tuple[th.Tensor, list[th.Tensor], list[th.Tensor]]:
+    """:meth:`StackedMLP.backprop_rows` for the layers ``weights[l] (K, in_l, out_l)``, ``biases[l] (K, out_l)``
+    given as tensors: any K parameter sets of one layout, e.g. one network per (learner, agent) pair, each at its
+    learner's own parameters (the same-sample gradient at θ̂_m, :mod:`sb3_lapg.common.joint_gradients`)."""
+    with th.enable_grad():
+        h = x.detach().requires_grad_(True)
+        inputs, pre = [], []
+        for i, (weight, bias) in enumerate(zip(weights, biases, strict=True)):
+            inputs.append(h.detach())
+            z = th.baddbmm(bias.detach().unsqueeze(1), h, weight.detach())
+            pre.append(z)
+            h = activation(z) if i < len(weights) - 1 else z
+        out = h.detach()
+        g_out = output_grad(out)
+        deltas = list(th.autograd.grad(h, pre[:-1], g_out)) if len(pre) > 1 else []
+    return out, inputs, [*deltas, g_out]
 
 
 def weighted_layer_gradients(
@@ -159,7 +170,7 @@ def weighted_layer_gradients(
     bias = th.einsum("kglw,kglo->gwko", weights, deltas)
     flat_x = inputs.reshape(k * g, length, n_in)
     flat_d = deltas.reshape(k * g, length, n_out)
-    flat_w = weights.reshape(k * g, length, n_w)
+    flat_w = weights.reshape(k * g, length, n_w).contiguous()  # an expanded view: the products below stay dense
     scale_out = n_out <= n_in  # weight the narrower side: the intermediate is (batch, rows, W × min(in, out))
     width = n_w * (n_out if scale_out else n_in)
     rows = max(1, min(length, max_chunk // max(1, k * g * width)))
