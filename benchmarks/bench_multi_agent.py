@@ -1,27 +1,34 @@
-"""Benchmark (issue 11): multi-agent training throughput, stacked MultiAgentPolicy vs A2C with one shared MlpPolicy.
+"""Benchmark (issues 11, 21): multi-agent training throughput of what users get, LAPG's package defaults with the
+stacked MultiAgentPolicy, vs A2C with one shared MlpPolicy.
 
 Cooperative Navigation through ``cooperative_navigation_v0.agent_vec_env`` (``max_cycles=20``), N = 2, 5, 10, 20
-agents and 16 and 64 copies, ``n_steps=200``, 64-64 networks, one torch thread. Three models train on the same
-agent VecEnv, alternating, best of ``--repeats``:
+agents and 16 (and 64) copies, ``n_steps=200``, 64-64 networks, learning rate 1e-3, one torch thread. The models
+train on the same agent VecEnv, alternating, best of ``--repeats``:
 
 * ``A2C shared``: SB3's A2C with one MlpPolicy (actor and critic) for every agent: the reference;
-* ``MultiAgentPolicy``: LAPG with one actor per agent, stacked (``sb3_lapg.common.stacked``);
-* ``share_parameters``: LAPG with one actor for all agents.
+* ``LAPG defaults``: ``LAPG("MultiAgentPolicy", env)`` with nothing else set but the net, ``n_steps`` and the
+  learning rate: the critic baseline, the same-sample innovation and the window-mean upload;
+* ``cheapest``: LAPG with no baseline and the paper's rule (``innovation="stale", upload="fresh"``), the variant
+  the defaults are compared with (issue 21: within 1.3x);
+* ``DistPG defaults``: DistPG with its defaults (critic baseline);
+* ``shared, defaults``: LAPG's defaults with ``share_parameters=True`` (one actor for all agents).
 
 Printed per model: agent-steps/s of training (rollout + train), of the rollout alone (the time outside ``train()``),
-the ratio of each to A2C's, and the per-agent cost (seconds per agent-step) relative to N = 2.
+the ratio of each to A2C's, the per-agent cost relative to N = 2, and the arithmetic of one iteration
+(:func:`iteration_flops`, multiply-adds x 2) beside A2C's, so the measured ratio can be read against the FLOP floor.
 
 ``--gradients`` times, instead, the gradient step alone on one iteration's batch (one group of ``n_steps × copies``
-joint samples, M = N weightings): ``batched_gradients`` over ``MultiAgentSetting.log_prob`` (what the algorithm
-runs) against ``MultiAgentPolicy.score_gradients`` (one backward pass, then a contraction per weighting).
+joint samples, M = N weightings): ``batched_gradients`` over ``MultiAgentSetting.log_prob`` against
+``MultiAgentPolicy.score_gradients`` (what the algorithm runs: one backward pass, then a contraction per weighting).
 
-    python benchmarks/bench_multi_agent.py [--agents 2 5 10 20] [--copies 16 64] [--iterations 2] [--repeats 2]
+    python benchmarks/bench_multi_agent.py [--agents 2 5 10 20] [--copies 16] [--iterations 2] [--repeats 2]
     python benchmarks/bench_multi_agent.py --gradients [--agents ...] [--copies ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 from collections.abc import Callable
 from typing import Any
@@ -31,7 +38,7 @@ from stable_baselines3 import A2C
 from stable_baselines3.common.base_class import BaseAlgorithm
 from torch.func import functional_call
 
-from sb3_lapg import LAPG
+from sb3_lapg import LAPG, DistPG
 from sb3_lapg.common.estimators import batched_gradients
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
@@ -39,21 +46,54 @@ from sb3_lapg.envs import cooperative_navigation_v0
 
 N_STEPS, HORIZON = 200, 20
 NET = dict(net_arch=[64, 64])
-PAPER_RULE = dict(innovation="stale", upload="fresh")  # the rule these figures were measured with
+LR = 1e-3
+CHEAPEST = dict(baseline=False, innovation="stale", upload="fresh")  # no baseline + the paper's rule
 
 
 def makers(n_agents: int, n_copies: int) -> dict[str, Callable[[], BaseAlgorithm]]:
     def env() -> Any:
         return cooperative_navigation_v0.agent_vec_env(n_copies=n_copies, N=n_agents, max_cycles=HORIZON)
 
+    common = dict(n_steps=N_STEPS, learning_rate=LR, seed=0)
     return {
         "A2C shared": lambda: A2C("MlpPolicy", env(), n_steps=N_STEPS, seed=0, policy_kwargs=NET),
-        "MultiAgentPolicy": lambda: LAPG("MultiAgentPolicy", env(), n_steps=N_STEPS, learning_rate=1e-3, seed=0,
-                                         baseline=False, policy_kwargs=NET, **PAPER_RULE),
-        "share_parameters": lambda: LAPG("MultiAgentPolicy", env(), n_steps=N_STEPS, learning_rate=1e-3, seed=0,
-                                         baseline=False, policy_kwargs=dict(share_parameters=True, **NET),
-                                         **PAPER_RULE),
+        "LAPG defaults": lambda: LAPG("MultiAgentPolicy", env(), policy_kwargs=NET, **common),
+        "cheapest": lambda: LAPG("MultiAgentPolicy", env(), policy_kwargs=NET, **common, **CHEAPEST),
+        "DistPG defaults": lambda: DistPG("MultiAgentPolicy", env(), policy_kwargs=NET, **common),
+        "shared, defaults": lambda: LAPG("MultiAgentPolicy", env(), policy_kwargs=dict(share_parameters=True, **NET),
+                                         **common),
     }
+
+
+def mlp_macs(widths: list[int]) -> int:
+    """Multiply-adds of one forward pass of one row through an MLP of these widths (input first)."""
+    return sum(a * b for a, b in itertools.pairwise(widths))
+
+
+def iteration_flops(name: str, n_agents: int, n_copies: int, obs_dim: int, n_actions: int = 5,
+                    critic_epochs: int = 10, distinct_anchors: int = 1) -> float:
+    """FLOPs (2 x multiply-adds) of one iteration's network arithmetic, n_steps × copies joint samples B.
+
+    A2C: actor and critic forward in the rollout, forward + backward (3x a forward) in the update, over B·N rows.
+    LAPG/DistPG, per-agent actors: the rollout's forward over B·N rows; the fresh gradients: one forward and backward
+    over B·N rows plus the contraction of M = N weightings, each over all N blocks (2·N·B·N·p, the N² of eq. (3));
+    the same-sample gradient: a forward and backward per distinct anchor (plus θ^k) and the same contraction; the
+    critics: a forward for the baseline and ``critic_epochs`` forward + backward passes over B·N rows.
+    """
+    rows = N_STEPS * n_copies * n_agents
+    actor = mlp_macs([obs_dim, 64, 64, n_actions])
+    if name == "A2C shared":
+        critic = mlp_macs([obs_dim, 64, 64, 1])
+        return 2.0 * rows * (actor + critic) * (1 + 3)
+    flops = 2.0 * rows * actor  # the rollout
+    contraction = 2.0 * rows * actor * n_agents  # M = N weightings of B·N rows
+    flops += 2.0 * rows * actor * 3 + contraction  # fresh gradients
+    if name != "cheapest":
+        critic = mlp_macs([obs_dim + 3, 64, 64, 1])
+        flops += 2.0 * rows * critic * (1 + 3 * critic_epochs)
+    if name in ("LAPG defaults", "shared, defaults"):
+        flops += 2.0 * rows * actor * 3 * (1 + distinct_anchors) + contraction
+    return flops
 
 
 def measure(make: Callable[[], BaseAlgorithm], iterations: int) -> tuple[float, float]:
@@ -129,10 +169,11 @@ def gradients(args: argparse.Namespace) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, nargs="+", default=[2, 5, 10, 20])
-    parser.add_argument("--copies", type=int, nargs="+", default=[16, 64])
+    parser.add_argument("--copies", type=int, nargs="+", default=[16])
     parser.add_argument("--iterations", type=int, default=2, help="measured iterations per model (after a warm-up)")
     parser.add_argument("--repeats", type=int, default=2, help="best of this many alternating rounds")
     parser.add_argument("--gradients", action="store_true", help="time the gradient step alone")
+    parser.add_argument("--models", nargs="+", default=None, help="a subset of the models (A2C shared is kept)")
     args = parser.parse_args()
     th.set_num_threads(1)
     if args.gradients:
@@ -143,23 +184,29 @@ def main() -> None:
     for _ in range(args.repeats):
         for n_agents, n_copies in configs:
             for name, make in makers(n_agents, n_copies).items():
+                if args.models and name != "A2C shared" and name not in args.models:
+                    continue
                 train_sps, rollout_sps = measure(make, args.iterations)
                 old = best.get((n_agents, n_copies, name), (0.0, 0.0))
                 best[(n_agents, n_copies, name)] = (max(old[0], train_sps), max(old[1], rollout_sps))
-    names = list(makers(2, 1))
-    print(f"Cooperative Navigation, max_cycles={HORIZON}, n_steps={N_STEPS}, 64-64 nets, 1 torch thread, "
-          f"{args.iterations} iterations per measurement, best of {args.repeats}")
+    names = [n for n in makers(2, 1) if n == "A2C shared" or not args.models or n in args.models]
+    print(f"Cooperative Navigation, max_cycles={HORIZON}, n_steps={N_STEPS}, 64-64 nets, lr {LR}, 1 torch thread, "
+          f"{args.iterations} iterations per measurement, best of {args.repeats}; GFLOP: one iteration's network "
+          "arithmetic (iteration_flops)")
     print(f"{'copies':>6} {'N':>3} {'model':<17} {'train a-s/s':>12} {'vs A2C':>7} {'rollout a-s/s':>14} {'vs A2C':>7} "
-          f"{'cost/agent vs N=2':>18}")
+          f"{'cost/agent vs N=2':>18} {'GFLOP/it':>9} {'vs A2C':>7}")
     for n_agents, n_copies in configs:
         ref_train, ref_rollout = best[(n_agents, n_copies, "A2C shared")]
+        obs_dim = int(cooperative_navigation_v0.agent_vec_env(n_copies=1, N=n_agents).observation_space.shape[0])
+        ref_flops = iteration_flops("A2C shared", n_agents, n_copies, obs_dim)
         for name in names:
             train_sps, rollout_sps = best[(n_agents, n_copies, name)]
             first = best.get((min(args.agents), n_copies, name))
             flat = f"{first[0] / train_sps:>17.2f}x" if first else f"{'':>18}"
+            flops = iteration_flops(name, n_agents, n_copies, obs_dim)
             print(f"{n_copies:>6} {n_agents:>3} {name:<17} {train_sps:>12.0f} {train_sps / ref_train:>6.2f}x "
-                  f"{rollout_sps:>14.0f} {rollout_sps / ref_rollout:>6.2f}x {flat}")
-
+                  f"{rollout_sps:>14.0f} {rollout_sps / ref_rollout:>6.2f}x {flat} {flops / 1e9:>9.2f} "
+                  f"{flops / ref_flops:>6.2f}x", flush=True)
 
 if __name__ == "__main__":
     main()

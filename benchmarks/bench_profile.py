@@ -105,19 +105,27 @@ def profile(make_env: Callable[[], Any], policy: str, iterations: int) -> tuple[
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=5, help="timed iterations per set-up (default 5)")
+    parser.add_argument("--torch-threads", type=int, default=1,
+                        help="torch intra-op threads (default 1, as the other benchmarks: on a shared machine two "
+                             "threads contend with other jobs)")
+    parser.add_argument("--setups", nargs="+", default=None, help="a subset: cartpole, N2, N5, N10")
     args = parser.parse_args()
+    th.set_num_threads(args.torch_threads)
     if args.iterations < 1:
         parser.error(f"--iterations must be >= 1, got {args.iterations}")
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_lapg.envs import cooperative_navigation_v0
 
-    setups: list[tuple[str, Callable[[], Any], str]] = [
-        ("CartPole-v1, 16 learners", lambda: make_vec_env("CartPole-v1", n_envs=16, seed=0), "MlpPolicy")]
+    setups: list[tuple[str, Callable[[], Any], str]] = []
+    if not args.setups or "cartpole" in args.setups:
+        setups.append(("CartPole-v1, 16 learners", lambda: make_vec_env("CartPole-v1", n_envs=16, seed=0),
+                       "MlpPolicy"))
     for n in (2, 5, 10):
-        setups.append((f"Cooperative Navigation N = {n}, 16 copies",
-                       lambda n=n: cooperative_navigation_v0.agent_vec_env(n_copies=16, N=n, max_cycles=20),
-                       "MultiAgentPolicy"))
+        if not args.setups or f"N{n}" in args.setups:
+            setups.append((f"Cooperative Navigation N = {n}, 16 copies",
+                           lambda n=n: cooperative_navigation_v0.agent_vec_env(n_copies=16, N=n, max_cycles=20),
+                           "MultiAgentPolicy"))
     print(f"# {platform.machine()}, {os.cpu_count()} CPUs, torch {th.__version__}, {th.get_num_threads()} threads; "
           f"LAPG package defaults, 64-64 nets, n_steps 200, {args.iterations} timed iterations per set-up")
     print()

@@ -403,9 +403,9 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         if not np.isfinite(learning_rate) or learning_rate < 0:
             raise NonFiniteError("learning rate", k, detail=f"got {learning_rate!r}")
         innovations = uploads.innovations.to(self._lagged_gradients.device, self._lagged_gradients.dtype)
-        for m in np.flatnonzero(uploaded):
-            if not bool(th.isfinite(innovations[m]).all()):
-                raise NonFiniteError("gradient", k, int(m), detail="its uploaded innovation")
+        bad = uploaded & ~th.isfinite(innovations).all(dim=1).cpu().numpy()  # one reduction, not one per learner
+        if bad.any():
+            raise NonFiniteError("gradient", k, int(np.flatnonzero(bad)[0]), detail="its uploaded innovation")
         mask = th.as_tensor(uploaded, device=self._lagged_gradients.device)
         lagged = self._lagged_gradients.clone()
         lagged[mask] = lagged[mask] + innovations[mask]

@@ -182,7 +182,11 @@ def same_sample_gradients(policy: BasePolicy, setting_log_prob: SettingLogProb, 
 def check_finite(fresh: th.Tensor, sigma2: np.ndarray, reference: th.Tensor | None, iteration: int,
                  is_clip: float | None) -> None:
     """Raise :class:`NonFiniteError`, naming the learner, for a non-finite gradient, σ²_m or anchor gradient."""
-    for m in range(len(fresh)):
+    # one reduction per tensor; the loop below only visits a learner that failed (to name the first one)
+    bad = ~th.isfinite(fresh).all(dim=1).cpu().numpy() | ~np.isfinite(sigma2)
+    if reference is not None:
+        bad |= ~th.isfinite(reference).all(dim=1).cpu().numpy()
+    for m in map(int, np.flatnonzero(bad)[:1]):
         if not bool(th.isfinite(fresh[m]).all()):
             raise NonFiniteError("gradient", iteration, m, detail=(
                 "the rollout was finite, so the policy saturated (e.g. a Gaussian's log_std ran off): lower "
