@@ -98,3 +98,15 @@ def test_other_layouts_take_the_general_path() -> None:
     batch = _batch(policy, 2, 8)
     batch.owner = batch.owner[:, ::-1].copy()
     assert not joint_gradients.supports(policy, batch)
+
+
+def test_a_learner_at_the_current_parameters_beside_others_equals_the_general_path(monkeypatch) -> None:
+    """θ̂_0 = θ^k (its pass is also the ratios' denominator) while the others are elsewhere."""
+    policy = _policy(ACTION_SPACES["box"], False)
+    batch = _batch(policy, 2, 12)
+    theta = th.nn.utils.parameters_to_vector(policy.parameters()).detach()
+    noise = 0.2 * th.randn(N_AGENTS, theta.numel(), generator=th.Generator().manual_seed(4))
+    anchors = th.stack([theta, theta + noise[1], theta + noise[2]])
+    got = gradients.same_sample_gradients(policy, MultiAgentSetting.log_prob, batch, anchors, "gpomdp", None)
+    expected = _general_path(policy, batch, anchors, None, monkeypatch)
+    th.testing.assert_close(got, expected, rtol=1e-4, atol=1e-6 * float(expected.abs().max()))

@@ -111,16 +111,35 @@ def same_sample_gradients(policy: MultiAgentPolicy, batch: LearnerBatch, anchors
     per_set = k * n_groups * rows * 2 * sum(widths)
     chunk = max(1, MAX_CHUNK_ENTRIES // max(1, per_set))
 
+    n_layers = len(policy.actor.layers)
+
+    def members(block: th.Tensor) -> dict[str, th.Tensor]:  # set s's tensor of shape (K, ...) → members (s, j)
+        layers, offset = {}, 0
+        for name, p in named:
+            layers[name] = block[:, offset : offset + p.numel()].reshape(len(block) * k, *p.shape[1:])
+            offset += p.numel()
+        return layers
+
+    def joint_log_prob(log_p: th.Tensor, c: int) -> th.Tensor:  # rows' log π (c, K, B) → samples' (c, G, L)
+        joint = log_p.reshape(c, k, n_groups, rows)
+        return joint.reshape(c, n_groups, length, n_agents).sum(-1) if policy.share_parameters else joint.sum(1)
+
     grads = th.zeros(n_groups, n_learners, n_params, dtype=anchors.dtype, device=anchors.device)
-    current = None
-    for s0 in range(0, len(sets), chunk):
+    current, first = None, 0
+    if not bool((set_of == 0).any()):  # no learner's θ̂_m is θ^k: its log-probabilities need a forward pass only
+        layers = members(sets[:1])
+        with th.no_grad():
+            h = x
+            for i in range(n_layers):
+                h = th.baddbmm(layers[f"actor.layers.{i}.bias"].unsqueeze(1), h, layers[f"actor.layers.{i}.weight"])
+                h = policy.actor.activation(h) if i < n_layers - 1 else h
+            log_std = layers["log_std"].reshape(1, k, -1) if "log_std" in layers else None
+            current = joint_log_prob(_row_terms(policy, h[None], acts, log_std)[0], 1)[0]
+        first = 1
+    for s0 in range(first, len(sets), chunk):
         block = sets[s0 : s0 + chunk]
         c = len(block)
-        layers, offset = {}, 0
-        for name, p in named:  # set s's tensor of shape (K, ...) → members (s, j)
-            layers[name] = block[:, offset : offset + p.numel()].reshape(c * k, *p.shape[1:])
-            offset += p.numel()
-        n_layers = len(policy.actor.layers)
+        layers = members(block)
         log_std = layers["log_std"].reshape(c, k, -1) if "log_std" in layers else None
         std_grad: list[th.Tensor] = []
         log_p: list[th.Tensor] = []
@@ -138,9 +157,7 @@ def same_sample_gradients(policy: MultiAgentPolicy, batch: LearnerBatch, anchors
             [layers[f"actor.layers.{i}.bias"] for i in range(n_layers)], policy.actor.activation,
             x.unsqueeze(0).expand(c, *x.shape).reshape(c * k, *x.shape[1:]), output_grad)
         # the joint log-probability of every sample at every set of the chunk: (c, G, L)
-        joint = log_p[0].reshape(c, k, n_groups, rows)
-        joint = (joint.reshape(c, n_groups, length, n_agents).sum(-1) if policy.share_parameters
-                 else joint.sum(1))
+        joint = joint_log_prob(log_p[0], c)
         if current is None:
             current = joint[0]
         learners = th.nonzero((set_of >= s0) & (set_of < s0 + c))[:, 0]
