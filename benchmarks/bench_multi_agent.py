@@ -77,7 +77,8 @@ def iteration_flops(name: str, n_agents: int, n_copies: int, obs_dim: int, n_act
     A2C: actor and critic forward in the rollout, forward + backward (3x a forward) in the update, over B·N rows.
     LAPG/DistPG, per-agent actors: the rollout's forward over B·N rows; the fresh gradients: one forward and backward
     over B·N rows plus the contraction of M = N weightings, each over all N blocks (2·N·B·N·p, the N² of eq. (3));
-    the same-sample gradient: a forward and backward per distinct anchor (plus θ^k) and the same contraction; the
+    the same-sample gradient: a forward at θ^k, a forward and backward per distinct anchor (one here: in these runs
+    the learners upload together) and the same contraction; the
     critics: a forward for the baseline and ``critic_epochs`` forward + backward passes over B·N rows.
     """
     rows = N_STEPS * n_copies * n_agents
@@ -92,8 +93,21 @@ def iteration_flops(name: str, n_agents: int, n_copies: int, obs_dim: int, n_act
         critic = mlp_macs([obs_dim + 3, 64, 64, 1])
         flops += 2.0 * rows * critic * (1 + 3 * critic_epochs)
     if name in ("LAPG defaults", "shared, defaults"):
-        flops += 2.0 * rows * actor * 3 * (1 + distinct_anchors) + contraction
+        # a forward at θ^k (the ratios' denominators), a forward and backward per distinct anchor
+        flops += 2.0 * rows * actor * (1 + 3 * distinct_anchors) + contraction
     return flops
+
+
+def gemm_rate(repeats: int = 5) -> float:
+    """FLOP/s of one thread on a matrix product of this workload's shape (10 members of 64 x 3200 @ 3200 x 640, as
+    a layer's weighted gradients), best of ``repeats``: what the FLOP floor of an iteration is computed with."""
+    a, b = th.randn(10, 64, 3200), th.randn(10, 3200, 640)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        th.bmm(a, b)
+        best = min(best, time.perf_counter() - start)
+    return 2.0 * 10 * 64 * 3200 * 640 / best
 
 
 def measure(make: Callable[[], BaseAlgorithm], iterations: int) -> tuple[float, float]:
@@ -181,7 +195,9 @@ def main() -> None:
         return
     configs = [(n, c) for c in args.copies for n in args.agents]
     best: dict[tuple[int, int, str], tuple[float, float]] = {}
+    rate = 0.0
     for _ in range(args.repeats):
+        rate = max(rate, gemm_rate())
         for n_agents, n_copies in configs:
             for name, make in makers(n_agents, n_copies).items():
                 if args.models and name != "A2C shared" and name not in args.models:
@@ -192,9 +208,10 @@ def main() -> None:
     names = [n for n in makers(2, 1) if n == "A2C shared" or not args.models or n in args.models]
     print(f"Cooperative Navigation, max_cycles={HORIZON}, n_steps={N_STEPS}, 64-64 nets, lr {LR}, 1 torch thread, "
           f"{args.iterations} iterations per measurement, best of {args.repeats}; GFLOP: one iteration's network "
-          "arithmetic (iteration_flops)")
+          f"arithmetic (iteration_flops); floor: GFLOP / {rate / 1e9:.1f} GFLOP/s, one thread's best matrix-product "
+          "rate in this run (gemm_rate)")
     print(f"{'copies':>6} {'N':>3} {'model':<17} {'train a-s/s':>12} {'vs A2C':>7} {'rollout a-s/s':>14} {'vs A2C':>7} "
-          f"{'cost/agent vs N=2':>18} {'GFLOP/it':>9} {'vs A2C':>7}")
+          f"{'cost/agent vs N=2':>18} {'GFLOP/it':>9} {'vs A2C':>7} {'s/it':>6} {'floor s/it':>10} {'vs floor':>8}")
     for n_agents, n_copies in configs:
         ref_train, ref_rollout = best[(n_agents, n_copies, "A2C shared")]
         obs_dim = int(cooperative_navigation_v0.agent_vec_env(n_copies=1, N=n_agents).observation_space.shape[0])
@@ -204,9 +221,11 @@ def main() -> None:
             first = best.get((min(args.agents), n_copies, name))
             flat = f"{first[0] / train_sps:>17.2f}x" if first else f"{'':>18}"
             flops = iteration_flops(name, n_agents, n_copies, obs_dim)
+            seconds = N_STEPS * n_copies * n_agents / train_sps
             print(f"{n_copies:>6} {n_agents:>3} {name:<17} {train_sps:>12.0f} {train_sps / ref_train:>6.2f}x "
                   f"{rollout_sps:>14.0f} {rollout_sps / ref_rollout:>6.2f}x {flat} {flops / 1e9:>9.2f} "
-                  f"{flops / ref_flops:>6.2f}x", flush=True)
+                  f"{flops / ref_flops:>6.2f}x {seconds:>6.2f} {flops / rate:>10.2f} {seconds * rate / flops:>7.1f}x",
+                  flush=True)
 
 if __name__ == "__main__":
     main()
