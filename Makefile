@@ -98,6 +98,8 @@ test-lowest:
 bench: install-test
 	$(BIN)/python benchmarks/bench_gradients.py
 	$(BIN)/python benchmarks/bench_throughput.py
+	$(BIN)/python benchmarks/bench_throughput.py --memory
+	$(BIN)/python benchmarks/bench_multi_agent.py
 	$(BIN)/python benchmarks/bench_env.py
 	$(BIN)/python benchmarks/bench_cartpole_lapg.py
 	$(BIN)/python benchmarks/bench_profile.py

@@ -26,7 +26,7 @@ SCALES = (1.0, 0.5, 0.25, 0.1, 0.05)
 # id: (description, class, extra arguments)
 METHODS = {
     "distpg": ("DistPG", DistPG, {}),
-    "lapg": ("LAPG default (sigma2=0, xi=1/D, D=10)", LAPG, {}),
+    "lapg": ("LAPG, the paper's rule (sigma2=0, xi=1/D, D=10)", LAPG, {}),
     "lapg-literal": ("LAPG paper-literal (sigma2='batch', c=6)", LAPG, dict(sigma2="batch")),
     "lapg-batch-c1": ("LAPG sigma2='batch', c=1", LAPG, dict(sigma2="batch", sigma2_coef=1.0)),
 }
