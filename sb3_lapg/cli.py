@@ -333,7 +333,9 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=1, help="runs trained in parallel processes (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--torch-threads", type=int, default=1, help="torch threads per run (default 1)")
-    parser.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (default 0)")
+    parser.add_argument("--verbose", type=int, default=0, choices=[0, 1, 2],
+                        help="SB3 verbosity: 0 quiet, 1 SB3's table of the logged values every iteration, 2 debug "
+                             "(default 0)")
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -344,21 +346,25 @@ def make_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train one algorithm on one config entry for one or more seeds")
     train.add_argument("--algo", required=True, choices=sorted(ALGOS), help="lapg or distpg")
-    train.add_argument("-conf", "--conf-file", default=None, help=f"YAML file (default {DEFAULT_CONF})")
+    train.add_argument("-conf", "--conf-file", default=None,
+                       help="YAML file (default: the packaged zoo_configs/<algo>.yml)")
     train.add_argument("--estimator", choices=ESTIMATORS, default=None, help="override the entry's estimator")
     _add_run_flags(train)
 
     compare = sub.add_parser("compare", help="LAPG vs DistPG on the same entry and seeds")
     compare.add_argument("--algos", nargs="+", choices=sorted(ALGOS), default=["distpg", "lapg"])
     compare.add_argument("-conf", "--conf-file", nargs="+", default=None,
-                         help=f"one YAML file per --algos entry, in order (default {DEFAULT_CONF})")
+                         help="one YAML file per --algos entry, in order (default: the packaged "
+                              "zoo_configs/<algo>.yml)")
     compare.add_argument("--estimators", nargs="+", choices=ESTIMATORS, default=None,
                          help="estimators to run (default: each entry's own)")
     _add_run_flags(compare)
 
     for name, text in (("plot", "figures: return vs iterations and vs uploads"), ("report", "Markdown table")):
         cmd = sub.add_parser(name, help=text)
-        cmd.add_argument("-f", "--log-folder", default="logs", help="root of the run directories (default logs)")
+        cmd.add_argument("-f", "--log-folder", default="logs",
+                         help="a folder of sb3-lapg runs, RL Zoo runs or torchrun runs, or one CommunicationCallback "
+                              "CSV / traffic.csv (default logs)")
         cmd.add_argument("--env", nargs="+", default=None, help="entries to include (default: all found)")
         cmd.add_argument("--last", type=int, default=10, help="final return = mean of the last N iterations")
         cmd.add_argument("--window", type=int, default=10, help="moving-average window of the curves")
@@ -444,9 +450,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise ConfigError(f"-conf got {len(confs)} files for {len(args.algos)} algorithms {args.algos}; give one "
                           "per algorithm, in the same order")
     run_all(_specs(args, args.algos, confs, args.estimators or [None]), args.jobs)
-    from sb3_lapg.report import find_runs, markdown_table, summarize
+    from sb3_lapg.report import markdown_table, summarize
+    from sb3_lapg.results import read_results
 
-    print(markdown_table(summarize(find_runs(args.log_folder, [entry_folder(args.env)]))), end="")
+    print(markdown_table(summarize(read_results(args.log_folder, [entry_folder(args.env)]))), end="")
     return 0
 
 
@@ -455,14 +462,23 @@ def _check_summary_flags(args: argparse.Namespace) -> None:
     _check_flag("--window", args.window, 1)
 
 
+def _read_runs(args: argparse.Namespace) -> list[Any]:
+    from sb3_lapg.results import read_results
+
+    runs = read_results(args.log_folder, args.env and [entry_folder(e) for e in args.env])
+    if not runs:
+        raise ConfigError(f"no runs found under '{args.log_folder}' (read: sb3-lapg runs */*/seed*/{CSV_NAME}, "
+                          "CommunicationCallback CSVs, RL Zoo folders <algo>/<env>_<id>/ with evaluations.npz or "
+                          "*.monitor.csv, torchrun's traffic.csv)")
+    return runs
+
+
 def cmd_report(args: argparse.Namespace) -> int:
-    from sb3_lapg.report import find_runs, markdown_table, summarize, write_curves_csv
+    from sb3_lapg.report import markdown_table, summarize, write_curves_csv
 
     _check_summary_flags(args)
 
-    runs = find_runs(args.log_folder, args.env and [entry_folder(e) for e in args.env])
-    if not runs:
-        raise ConfigError(f"no runs (*/*/seed*/{CSV_NAME}) found under '{args.log_folder}'")
+    runs = _read_runs(args)
     if not 0 < args.target <= 1:
         raise ConfigError(f"--target {short(args.target)} is invalid: it must lie in (0, 1]")
     table = markdown_table(summarize(runs, last=args.last, window=args.window, target_fraction=args.target),
@@ -480,15 +496,15 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from sb3_lapg.plotting import PlottingUnavailable, plot_entry
-    from sb3_lapg.report import RANDOM_RETURNS, find_runs, read_random_returns, write_curves_csv
+    from sb3_lapg.report import RANDOM_RETURNS, read_random_returns, write_curves_csv
 
     _check_summary_flags(args)
 
-    runs = find_runs(args.log_folder, args.env and [entry_folder(e) for e in args.env])
-    if not runs:
-        raise ConfigError(f"no runs (*/*/seed*/{CSV_NAME}) found under '{args.log_folder}'")
-    out = args.output or os.path.join(args.log_folder, "figures")
-    baselines = read_random_returns(os.path.join(args.log_folder, RANDOM_RETURNS))
+    runs = _read_runs(args)
+    out = args.output or os.path.join(args.log_folder if os.path.isdir(args.log_folder)
+                                      else os.path.dirname(args.log_folder) or ".", "figures")
+    folder = args.log_folder if os.path.isdir(args.log_folder) else os.path.dirname(args.log_folder)
+    baselines = read_random_returns(os.path.join(folder, RANDOM_RETURNS))
     for entry in sorted({r.entry for r in runs}):
         paths = [os.path.join(out, f"{entry}.{fmt}") for fmt in args.format]
         try:

@@ -53,6 +53,10 @@ class RunData:
     :param timesteps: ``(K,)`` environment steps so far.
     :param scaled: the learners' rewards were scaled (reward scales or coefficients c_m other than 1), so
         ``returns`` are returns of scaled rewards.
+    :param source: what wrote it (:data:`sb3_lapg.results.SOURCES`).
+    :param bytes_up: ``(K,)`` cumulative bytes the learners sent (torchrun's ``traffic.csv``); None: unknown.
+    :param wall_s: ``(K,)`` seconds since the start; None: unknown.
+    :param masks: ``(K, M)`` bool, learner m uploaded at iteration k; None: unknown.
     """
 
     entry: str
@@ -64,6 +68,10 @@ class RunData:
     cumulative: np.ndarray
     timesteps: np.ndarray
     scaled: bool = False
+    source: str = "sb3-lapg"
+    bytes_up: np.ndarray | None = None
+    wall_s: np.ndarray | None = None
+    masks: np.ndarray | None = None
 
     @property
     def n_iterations(self) -> int:
@@ -241,7 +249,8 @@ def summarize(runs: list[RunData], last: int = 10, target_fraction: float = 0.9,
         final = returns[:, -w:].mean(axis=1)
         initial = float(returns[:, :w].mean()) if k >= 2 else math.nan
         total = cumulative[:, -1]
-        n_learners = max(1, round(float(stack(members, "uploads")[:, 0].mean())))  # everyone uploads at k = 1
+        first = float(stack(members, "uploads")[:, 0].mean())  # everyone uploads at k = 1 (NaN: not known)
+        n_learners = max(1, round(first)) if math.isfinite(first) else 1
         rows.append(Summary(entry, algo, estimator, len(members), k, initial, float(final.mean()),
                             float(final.std()), float(total.mean()), float(total.std()),
                             float(total.mean() / (k * n_learners)), scaled=all(r.scaled for r in members)))
@@ -267,6 +276,13 @@ def _fmt(value: float, digits: int = 1, missing: str = "—") -> str:
     return missing if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
 
+def _mean_std(mean: float, std: float, n_seeds: int, digits: int) -> str:
+    """``mean ± std`` over seeds; the mean alone for one seed (a std of one value says nothing), "—" if unknown."""
+    if not math.isfinite(mean):
+        return "—"
+    return _fmt(mean, digits) if n_seeds == 1 else f"{_fmt(mean, digits)} ± {_fmt(std, digits)}"
+
+
 def markdown_table(rows: list[Summary], target: float = 0.9) -> str:
     """The report as a Markdown table (``target``: the fraction named in the last two column headers).
 
@@ -283,8 +299,8 @@ def markdown_table(rows: list[Summary], target: float = 0.9) -> str:
         mark = " †" if r.scaled and not all_scaled else ""
         lines.append(
             f"| {r.entry}{mark} | {r.estimator} | {ALGO_NAMES.get(r.algo, r.algo)} | {r.n_seeds} | {r.iterations} | "
-            f"{_fmt(r.initial_mean, 2, 'n/a')} | {_fmt(r.final_mean, 2)} ± {_fmt(r.final_std, 2)} | "
-            f"{_fmt(r.uploads_mean, 0)} ± {_fmt(r.uploads_std, 0)} | {_fmt(r.upload_fraction, 3)} | "
+            f"{_fmt(r.initial_mean, 2, 'n/a')} | {_mean_std(r.final_mean, r.final_std, r.n_seeds, 2)} | "
+            f"{_mean_std(r.uploads_mean, r.uploads_std, r.n_seeds, 0)} | {_fmt(r.upload_fraction, 3)} | "
             f"{_fmt(r.ratio, 3)} | {_fmt(r.iters_to_target, 0)} | {_fmt(r.uploads_to_target, 0)} |"
         )
     if any(r.scaled for r in rows) and not all_scaled:

@@ -75,7 +75,7 @@ def test_initial_and_final_windows_never_overlap(tmp_path) -> None:
     assert six.initial_mean == pytest.approx(1.0) and six.final_mean == pytest.approx(4.0)  # first 3 / last 3
     assert np.isnan(one.initial_mean) and one.final_mean == 4.0
     table = markdown_table([one, six])
-    assert "| one | gpomdp | PG (DistPG) | 1 | 1 | n/a | 4.00 ± 0.00 |" in table
+    assert "| one | gpomdp | PG (DistPG) | 1 | 1 | n/a | 4.00 | 2 | " in table  # one seed: no "± 0.00"
 
 
 def test_scaled_returns_are_labelled(tmp_path) -> None:

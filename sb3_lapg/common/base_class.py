@@ -248,9 +248,20 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
                       tb_log_name=tb_log_name or type(self).__name__, reset_num_timesteps=reset_num_timesteps,
                       progress_bar=progress_bar)
-        if self.logger.name_to_value:  # the last iteration's train/* and comm/* values
+        if self.logger.name_to_value:  # values recorded after the last dump (e.g. by a callback)
             self.logger.dump(self.num_timesteps)
         return self
+
+    def dump_logs(self, iteration: int = 0) -> None:
+        """Deferred to the end of :meth:`train`: SB3 dumps before ``train()``, so the ``train/*`` and ``comm/*``
+        values of iteration k would reach TensorBoard at the step of iteration k + 1, one row off the CSV."""
+        self._pending_dump = iteration
+
+    def _dump_pending_logs(self) -> None:
+        iteration = getattr(self, "_pending_dump", None)
+        if iteration is not None:
+            self._pending_dump = None
+            super().dump_logs(iteration)
 
     def _setup_model_buffers(self) -> None:
         self.rollout_buffer = self.rollout_buffer_class(
@@ -284,6 +295,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         except NonFiniteError:  # nothing was applied: the learners' local state stays as it was, too
             self.rule.restore(local_state)
             raise
+        self._dump_pending_logs()  # iteration k's values at iteration k's step, as in communication.csv
 
     @property
     def iteration(self) -> int:
@@ -292,9 +304,16 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
 
     def set_round_learning_rate(self, progress_remaining: float) -> float:
         """α^k = ``lr_schedule(progress_remaining)``, set on the optimizer and returned (refused if not finite)."""
+        # SB3's progress_remaining passes below 0 at the last iteration when the budget is not a whole number of
+        # iterations (1 − num_timesteps / total); schedules are evaluated on [0, 1], as SB3's LinearSchedule clamps
+        progress_remaining = min(1.0, max(0.0, float(progress_remaining)))
         alpha = float(self.lr_schedule(progress_remaining))
-        if not np.isfinite(alpha) or alpha < 0:
+        if not np.isfinite(alpha):
             raise NonFiniteError("learning rate", self.iteration, detail=f"the schedule gave {alpha!r}")
+        if alpha < 0:
+            raise ValueError(f"learning_rate: the schedule gave {alpha!r} at progress_remaining "
+                             f"{progress_remaining:.4g} (iteration {self.iteration}); a learning rate must be >= 0 "
+                             "over the whole of [0, 1]")
         self.policy.set_training_mode(True)
         update_learning_rate(self.policy.optimizer, alpha)
         return alpha

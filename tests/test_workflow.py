@@ -1,0 +1,67 @@
+"""A user's workflow end to end (issue 23): TensorBoard and the CSV at the same step, learning-rate schedules at the
+end of training, and the small defects a new user met."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_lapg import LAPG, DistPG
+from sb3_lapg.callbacks import CommunicationCallback
+
+
+def _scalars(folder, tag: str) -> list[tuple[int, float]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(folder)).Reload()
+    return [(e.step, e.value) for e in events.Scalars(tag)]
+
+
+@pytest.mark.filterwarnings("ignore:.*(completed no episode|cut by the end)")
+@pytest.mark.parametrize("log_interval", [1, 2])
+def test_tensorboard_and_csv_at_the_same_step(tmp_path, log_interval: int) -> None:
+    """comm/* of iteration k reach TensorBoard at iteration k's ``timesteps`` (the CSV's), not at k + 1's."""
+    pytest.importorskip("tensorboard")
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=32, seed=0,
+                 tensorboard_log=str(tmp_path / "tb"))
+    path = tmp_path / "comm.csv"
+    model.learn(32 * 3 * 6, callback=CommunicationCallback(str(path)), log_interval=log_interval)
+    rows = list(csv.DictReader(open(path)))
+    expected = [(int(r["timesteps"]), float(r["cumulative_uploads"])) for r in rows][log_interval - 1::log_interval]
+    run = next((tmp_path / "tb").glob("LAPG_1"))
+    assert _scalars(run, "comm/total_uploads") == expected
+    uploads = [(int(r["timesteps"]), float(r["uploads"])) for r in rows][log_interval - 1::log_interval]
+    assert _scalars(run, "comm/uploads") == uploads
+    # SB3's own rollout/ep_rew_mean stays at the step it was measured at, in the same dump
+    steps = [s for s, _ in _scalars(run, "rollout/ep_rew_mean")]
+    assert steps and set(steps) <= {s for s, _ in expected}
+
+
+@pytest.mark.parametrize("model_class", [LAPG, DistPG])
+def test_a_linear_schedule_ends_at_zero_not_below(tmp_path, model_class) -> None:
+    """A budget that is not a whole number of iterations takes SB3's progress_remaining below 0 at the last
+    iteration; the schedule is evaluated at 0 (SB3's LinearSchedule clamps there too), so α ends at 0, not < 0."""
+    pytest.importorskip("tensorboard")
+    seen: list[float] = []
+
+    def schedule(progress: float) -> float:
+        seen.append(progress)
+        return 1e-3 * progress
+
+    model = model_class("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, seed=0,
+                        learning_rate=schedule, tensorboard_log=str(tmp_path))
+    model.learn(16 * 2 * 3 + 5)  # 4 iterations; progress_remaining after the last is 1 − 128/101 < 0
+    assert model.communication.n_iterations == 4
+    assert min(seen) == 0.0 and max(seen) <= 1.0
+    rates = [v for _, v in _scalars(next(tmp_path.glob(f"{model_class.__name__}_1")), "train/learning_rate")]
+    assert len(rates) == 4 and rates[-1] == 0.0 and min(rates) >= 0.0
+
+
+def test_a_schedule_that_goes_negative_is_named() -> None:
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, seed=0,
+                 learning_rate=lambda progress: progress - 0.6)
+    with pytest.raises(ValueError, match=r"learning_rate: the schedule gave -0\.\d+ at progress_remaining .* >= 0"):
+        model.learn(16 * 2 * 4)
+    assert model.communication.n_iterations == 1  # the first iteration's α was 0.4 − ...: fine
