@@ -8,6 +8,10 @@
   steps, an LAPG/DistPG iteration is ``n_steps`` calls of ``num_envs`` sub-envs, and the policy changes only between
   iterations, so a firing inside a rollout would repeat the last one; a frequency of F environment steps becomes
   "after every ``max(1, round(F / (num_envs · n_steps)))`` iterations" (a frequency below one iteration warns once);
+- SB3's :class:`~stable_baselines3.common.callbacks.StopTrainingOnRewardThreshold` (re-exported), as the
+  ``callback_on_new_best`` of :class:`IterationEvalCallback`, stops training after a whole iteration;
+- plain SB3 ``CheckpointCallback``, ``EvalCallback`` and ``EveryNTimesteps`` that would act inside an iteration
+  warn once, by name (:class:`MidIterationWarning`, :func:`mid_iteration_problem`);
 - :class:`IterationCheckpoint`: the CLI's resumable checkpoint, saved atomically under one name at iteration
   boundaries; :class:`ProgressLine`: a progress line every few iterations.
 """
@@ -22,8 +26,14 @@ import warnings
 from typing import Any, TextIO
 
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CheckpointCallback,
+    EvalCallback,
+    StopTrainingOnRewardThreshold,
+)
 
+from sb3_lapg.common.alignment import MidIterationWarning, mid_iteration_problem
 from sb3_lapg.common.ledger import CSV_FIELDS
 from sb3_lapg.fileio import atomic_save
 
@@ -146,24 +156,43 @@ class EveryIterations:
 
 class IterationEvalCallback(EveryIterations, EvalCallback):
     """:class:`~stable_baselines3.common.callbacks.EvalCallback` every ``round(every_steps / iteration)``
-    iterations (``every_steps``: RL Zoo's ``--eval-freq``)."""
+    iterations (``every_steps``: RL Zoo's ``--eval-freq``), after the iteration's update: it evaluates θ^{k+1} and
+    records it at the steps of k iterations, as SB3's ``EvalCallback`` with an ``eval_freq`` that is a multiple of
+    ``n_steps`` records θ^k there. SB3's arguments otherwise (``callback_on_new_best``, e.g.
+    :class:`~stable_baselines3.common.callbacks.StopTrainingOnRewardThreshold`, ``log_path``, ...).
+
+    :param eval_env: the evaluation env.
+    :param every_steps: environment steps between evaluations (rounded to whole iterations).
+    :param eval_freq: the same under SB3's name, used when ``every_steps`` is None.
+    :param kwargs: :class:`~stable_baselines3.common.callbacks.EvalCallback`'s other arguments.
+    """
 
     flag = "--eval-freq"
 
-    def __init__(self, eval_env: Any, every_steps: int, **kwargs: Any) -> None:
+    def __init__(self, eval_env: Any, every_steps: int | None = None, *, eval_freq: int = 10000,
+                 **kwargs: Any) -> None:
         super().__init__(eval_env, eval_freq=1, **kwargs)
-        self._setup_iterations(every_steps)
+        self._setup_iterations(eval_freq if every_steps is None else every_steps)
 
 
 class IterationCheckpointCallback(EveryIterations, CheckpointCallback):
     """:class:`~stable_baselines3.common.callbacks.CheckpointCallback` every ``round(every_steps / iteration)``
-    iterations (``every_steps``: RL Zoo's ``--save-freq``)."""
+    iterations (``every_steps``: RL Zoo's ``--save-freq``), after the iteration's update: ``<name_prefix>_<steps>
+    _steps.zip`` holds θ, the optimizer and the ledger after exactly the iterations its name counts (SB3's, with the
+    same name, holds θ and the ledger of one iteration less).
+
+    :param every_steps: environment steps between checkpoints (rounded to whole iterations).
+    :param save_path: the folder of the files.
+    :param save_freq: the same as ``every_steps`` under SB3's name, used when ``every_steps`` is None.
+    :param kwargs: :class:`~stable_baselines3.common.callbacks.CheckpointCallback`'s other arguments.
+    """
 
     flag = "--save-freq"
 
-    def __init__(self, every_steps: int, save_path: str, **kwargs: Any) -> None:
+    def __init__(self, every_steps: int | None = None, save_path: str = "./logs/", *, save_freq: int = 10000,
+                 **kwargs: Any) -> None:
         super().__init__(save_freq=1, save_path=save_path, **kwargs)
-        self._setup_iterations(every_steps)
+        self._setup_iterations(save_freq if every_steps is None else every_steps)
 
 
 class IterationCheckpoint(BaseCallback):
@@ -218,5 +247,6 @@ class ProgressLine(BaseCallback):
 
 
 __all__ = ["CommunicationCallback", "EveryIterations", "IterationCheckpoint", "IterationCheckpointCallback",
-           "IterationEvalCallback", "IterationFrequencyWarning", "ProgressLine", "iteration_size", "iterations_between",
+           "IterationEvalCallback", "IterationFrequencyWarning", "MidIterationWarning", "ProgressLine",
+           "StopTrainingOnRewardThreshold", "iteration_size", "iterations_between", "mid_iteration_problem",
            "warn_below_iteration"]

@@ -98,6 +98,28 @@ class AgentGroupingMixin:
             per_copy.append(dict(chosen[0]) if chosen else {})
         return per_copy
 
+    def get_world_images(self) -> list[np.ndarray | None]:
+        """One image per copy (world), in copy order: ``get_images()`` repeats a world's image for each of its
+        agents' sub-environments."""
+        images = self.get_images()  # type: ignore[attr-defined]
+        return [images[c * self.n_agents] for c in range(self.n_copies)]
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """SB3's ``VecEnv.render``, with each world drawn once in the tiled image (not once per agent)."""
+        render_mode = self.render_mode  # type: ignore[attr-defined]
+        if render_mode != "rgb_array" or (mode or render_mode) not in ("rgb_array", "human"):
+            return super().render(mode)  # type: ignore[misc]  # SB3's warnings, "human" envs
+        from stable_baselines3.common.vec_env.base_vec_env import tile_images
+
+        big = tile_images(self.get_world_images())  # type: ignore[arg-type]
+        if mode == "human":  # as SB3: show the rgb_array images with OpenCV
+            import cv2
+
+            cv2.imshow("vecenv", big[:, :, ::-1])
+            cv2.waitKey(1)
+            return None
+        return big
+
     def _distinct_copies(self, indices: int | Sequence[int] | None) -> tuple[list[int], list[int]]:
         """Sub-environment indices and the distinct copies they touch (in first-seen order)."""
         if indices is None:

@@ -28,6 +28,7 @@ from stable_baselines3.common.utils import update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_lapg.common import gradients
+from sb3_lapg.common.alignment import warn_mid_iteration
 from sb3_lapg.common.batch import LearnerBatch
 from sb3_lapg.common.critics import LocalCritics, critic_inputs, fit_on_rollout, resolve_critic_kwargs
 from sb3_lapg.common.env_info import BASELINES, baseline_kind, episode_horizon, pettingzoo_conversion
@@ -245,6 +246,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
                 )
             if self.rollout_buffer.n_envs != self.env.num_envs:
                 self._setup_model_buffers()
+        warn_mid_iteration(self, callback)
         super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
                       tb_log_name=tb_log_name or type(self).__name__, reset_num_timesteps=reset_num_timesteps,
                       progress_bar=progress_bar)
