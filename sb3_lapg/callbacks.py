@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import os
 import sys
 import time
@@ -35,7 +36,7 @@ from stable_baselines3.common.callbacks import (
 
 from sb3_lapg.common.alignment import MidIterationWarning, mid_iteration_problem
 from sb3_lapg.common.ledger import CSV_FIELDS
-from sb3_lapg.fileio import atomic_save
+from sb3_lapg.fileio import atomic_save, atomic_write
 
 
 class CommunicationCallback(BaseCallback):
@@ -46,15 +47,21 @@ class CommunicationCallback(BaseCallback):
     training resumes.
 
     :param csv_path: where to write the rows (None: write nothing; the ``comm/*`` scalars are logged anyway).
+    :param trigger_csv_path: also write the trigger's two sides, one row per iteration and learner
+        (:data:`TRIGGER_FIELDS`: ‖δ∇_m^k‖², the rule's threshold, whether m uploaded); ``sb3-lapg plot`` draws the
+        upload raster and the trigger from it. None: not written.
     :param verbose: verbosity level.
     """
 
-    def __init__(self, csv_path: str | None = None, verbose: int = 0) -> None:
+    def __init__(self, csv_path: str | None = None, verbose: int = 0, trigger_csv_path: str | None = None) -> None:
         super().__init__(verbose)
         self.csv_path = csv_path
+        self.trigger_csv_path = trigger_csv_path
         self._recorded = 0
         self._file: TextIO | None = None
         self._writer: Any = None
+        self._trigger_file: TextIO | None = None
+        self._trigger_writer: Any = None
 
     def _on_training_start(self) -> None:
         ledger = getattr(self.model, "communication", None)
@@ -71,6 +78,9 @@ class CommunicationCallback(BaseCallback):
             if new_file:
                 self._writer.writerow(CSV_FIELDS)
                 self._file.flush()
+        if self.trigger_csv_path is not None:
+            _drop_rows_after(self.trigger_csv_path, ledger.n_iterations)  # a resumed run redoes those iterations
+            self._trigger_file, self._trigger_writer = _open_csv(self.trigger_csv_path, TRIGGER_FIELDS)
 
     def _on_step(self) -> bool:
         return True
@@ -80,16 +90,55 @@ class CommunicationCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         self._write_new()
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        for file in (self._file, self._trigger_file):
+            if file is not None:
+                file.close()
+        self._file = self._trigger_file = None
 
     def _write_new(self) -> None:
         ledger = self.model.communication
         if self._writer is not None and ledger.n_iterations > self._recorded:
             self._writer.writerows(ledger.csv_rows(self._recorded))
             self._file.flush()
+        last = getattr(self.model, "last_uploads", None)
+        if self._trigger_writer is not None and last is not None and ledger.n_iterations > self._recorded:
+            k = ledger.n_iterations  # one update per rollout: the new iteration is the last one
+            self._trigger_writer.writerows(
+                (k, m, int(bool(last.uploaded[m])), f"{float(last.innovation_sq[m]):.10g}",
+                 f"{float(last.threshold[m]):.10g}") for m in range(len(last.uploaded)))
+            self._trigger_file.flush()
         self._recorded = ledger.n_iterations
+
+
+#: columns of :class:`CommunicationCallback`'s ``trigger_csv_path``: per iteration k and learner m, ‖δ∇_m^k‖² (the
+#: rule's left-hand side), its threshold (right-hand side; inf: the learner could not upload, nan: did not report)
+TRIGGER_FIELDS = ("iteration", "learner", "uploaded", "innovation_sq", "threshold")
+
+
+def _drop_rows_after(path: str, iteration: int) -> None:
+    """Keep the rows of ``path`` up to ``iteration`` (rewritten atomically; nothing if there is no file)."""
+    if not os.path.exists(path):
+        return
+    with open(path, newline="") as file:
+        rows = list(csv.reader(file))
+    kept = rows[:1] + [row for row in rows[1:] if row and row[0].isdigit() and int(row[0]) <= iteration]
+    if len(kept) < len(rows):
+        text = io.StringIO()
+        csv.writer(text).writerows(kept)
+        atomic_write(path, lambda out: out.write(text.getvalue().encode()))
+
+
+def _open_csv(path: str, fields: tuple[str, ...]) -> tuple[TextIO, Any]:
+    directory = os.path.dirname(path)
+    if directory:
+        os.makedirs(directory, exist_ok=True)
+    new_file = not os.path.exists(path) or os.path.getsize(path) == 0
+    file = open(path, "a", newline="")  # kept open for the run
+    writer = csv.writer(file)
+    if new_file:
+        writer.writerow(fields)
+        file.flush()
+    return file, writer
 
 
 class IterationFrequencyWarning(UserWarning):
@@ -248,5 +297,5 @@ class ProgressLine(BaseCallback):
 
 __all__ = ["CommunicationCallback", "EveryIterations", "IterationCheckpoint", "IterationCheckpointCallback",
            "IterationEvalCallback", "IterationFrequencyWarning", "MidIterationWarning", "ProgressLine",
-           "StopTrainingOnRewardThreshold", "iteration_size", "iterations_between", "mid_iteration_problem",
-           "warn_below_iteration"]
+           "StopTrainingOnRewardThreshold", "TRIGGER_FIELDS", "iteration_size", "iterations_between",
+           "mid_iteration_problem", "warn_below_iteration"]

@@ -50,7 +50,7 @@ from sb3_lapg.config import (
 )
 from sb3_lapg.fileio import atomic_save, atomic_write
 from sb3_lapg.frontend import EXIT_INTERRUPTED, EXIT_USAGE, OneLineParser
-from sb3_lapg.report import CSV_NAME, read_scaled
+from sb3_lapg.report import CSV_NAME, TRIGGER_NAME, read_scaled
 from sb3_lapg.resources import packaged_config
 from sb3_lapg.validation import check_int, short
 
@@ -231,8 +231,10 @@ def _train_locked(spec: RunSpec, experiment: ExperimentConfig, run_dir: str) -> 
             summary = _csv_summary(csv_path)
             if summary.get("timesteps", 0) >= n_timesteps:
                 return {"run_dir": run_dir, "label": label, "status": "done before", **summary}
-    elif os.path.exists(csv_path):
-        os.remove(csv_path)  # rows of a run that never reached a checkpoint: it starts over
+    else:  # rows of a run that never reached a checkpoint: it starts over
+        for path in (csv_path, os.path.join(run_dir, TRIGGER_NAME)):
+            if os.path.exists(path):
+                os.remove(path)
     env = experiment.make_env(spec.seed)
     try:
         return _train(spec, experiment, env, label, resumed, (csv_path, ckpt_path, model_path, config_path),
@@ -257,7 +259,8 @@ def _train(spec: RunSpec, experiment: ExperimentConfig, env: Any, label: str, re
                                       verbose=spec.verbose, device=spec.device)
         _write_run_config(config_path, spec, experiment, n_timesteps)
     total = experiment.n_iterations(env, n_timesteps)
-    callbacks: list[BaseCallback] = [CommunicationCallback(csv_path=csv_path),
+    trigger_path = os.path.join(os.path.dirname(csv_path), TRIGGER_NAME)
+    callbacks: list[BaseCallback] = [CommunicationCallback(csv_path=csv_path, trigger_csv_path=trigger_path),
                                      IterationCheckpoint(ckpt_path, spec.checkpoint_freq)]
     if spec.log_every:
         scaled = read_scaled(config_path)
@@ -360,7 +363,8 @@ def make_parser() -> argparse.ArgumentParser:
                          help="estimators to run (default: each entry's own)")
     _add_run_flags(compare)
 
-    for name, text in (("plot", "figures: return vs iterations and vs uploads"), ("report", "Markdown table")):
+    for name, text in (("plot", "figures: return vs iterations, steps, uploads, bytes and wall-clock; upload rasters; "
+                                "the trigger"), ("report", "Markdown table")):
         cmd = sub.add_parser(name, help=text)
         cmd.add_argument("-f", "--log-folder", default="logs",
                          help="a folder of sb3-lapg runs, RL Zoo runs or torchrun runs, or one CommunicationCallback "
@@ -495,7 +499,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from sb3_lapg.plotting import PlottingUnavailable, plot_entry
+    from sb3_lapg.plotting import PlottingUnavailable, file_stem, plot_details, plot_entry
     from sb3_lapg.report import RANDOM_RETURNS, read_random_returns, write_curves_csv
 
     _check_summary_flags(args)
@@ -506,10 +510,11 @@ def cmd_plot(args: argparse.Namespace) -> int:
     folder = args.log_folder if os.path.isdir(args.log_folder) else os.path.dirname(args.log_folder)
     baselines = read_random_returns(os.path.join(folder, RANDOM_RETURNS))
     for entry in sorted({r.entry for r in runs}):
-        paths = [os.path.join(out, f"{entry}.{fmt}") for fmt in args.format]
+        paths = [os.path.join(out, f"{file_stem(entry)}.{fmt}") for fmt in args.format]
+        members = [r for r in runs if r.entry == entry]
         try:
-            written = plot_entry([r for r in runs if r.entry == entry], paths, window=args.window,
-                                 random_return=baselines.get(entry))
+            written = plot_entry(members, paths, window=args.window, random_return=baselines.get(entry))
+            written += plot_details(members, out, args.format)  # upload rasters and the trigger, where recorded
         except PlottingUnavailable as error:
             raise ConfigError(str(error)) from None
         print("wrote " + ", ".join(written))

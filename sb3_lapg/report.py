@@ -26,6 +26,8 @@ from sb3_lapg.callbacks import CSV_FIELDS
 from sb3_lapg.fileio import atomic_write
 
 CSV_NAME = "communication.csv"
+#: written beside :data:`CSV_NAME` by ``sb3-lapg train``: the trigger's two sides per iteration and learner
+TRIGGER_NAME = "trigger.csv"
 #: the run's record written beside :data:`CSV_NAME` by ``sb3-lapg train``
 CONFIG_NAME = "config.yml"
 #: columns of :func:`write_curves_csv`
@@ -57,6 +59,8 @@ class RunData:
     :param bytes_up: ``(K,)`` cumulative bytes the learners sent (torchrun's ``traffic.csv``); None: unknown.
     :param wall_s: ``(K,)`` seconds since the start; None: unknown.
     :param masks: ``(K, M)`` bool, learner m uploaded at iteration k; None: unknown.
+    :param innovation_sq: ``(K, M)`` ‖δ∇_m^k‖², the trigger's left-hand side (NaN: not reported); None: unknown.
+    :param threshold: ``(K, M)`` the trigger's right-hand side; None: unknown.
     """
 
     entry: str
@@ -72,6 +76,8 @@ class RunData:
     bytes_up: np.ndarray | None = None
     wall_s: np.ndarray | None = None
     masks: np.ndarray | None = None
+    innovation_sq: np.ndarray | None = None
+    threshold: np.ndarray | None = None
 
     @property
     def n_iterations(self) -> int:

@@ -5,7 +5,8 @@ it recognises, from four sources:
 
 ``sb3-lapg``
     the runs of ``sb3-lapg train``/``compare``:
-    ``<folder>/<entry>/<algo>-<estimator>/seed<k>/communication.csv`` with the run's ``config.yml`` beside it.
+    ``<folder>/<entry>/<algo>-<estimator>/seed<k>/communication.csv`` with the run's ``config.yml`` and
+    ``trigger.csv`` (upload masks, the trigger's two sides) beside it.
 ``communication-csv``
     any CSV written by :class:`~sb3_lapg.callbacks.CommunicationCallback` (columns
     :data:`~sb3_lapg.common.ledger.CSV_FIELDS`) elsewhere: the run is named after its folder (or the file, when it
@@ -35,8 +36,9 @@ from collections.abc import Iterable
 import numpy as np
 import yaml
 
+from sb3_lapg.callbacks import TRIGGER_FIELDS
 from sb3_lapg.common.ledger import CSV_FIELDS
-from sb3_lapg.report import CONFIG_NAME, CSV_NAME, RunData, RunFileError, read_run_csv, read_scaled
+from sb3_lapg.report import CONFIG_NAME, CSV_NAME, TRIGGER_NAME, RunData, RunFileError, read_run_csv, read_scaled
 
 SOURCES = ("sb3-lapg", "communication-csv", "rl-zoo", "torchrun")
 TRAFFIC_CSV = "traffic.csv"  # sb3_lapg.torchrun.runlog.TRAFFIC_CSV (not imported: the reader needs no torchrun)
@@ -132,11 +134,38 @@ def _read_csv(root: str, path: str, strict: bool = False) -> RunData | None:
     if named and name is not None and seed is not None:
         entry = os.path.basename(os.path.dirname(run_dir))
         scaled = read_scaled(os.path.join(seed_dir, CONFIG_NAME))
-        return read_run_csv(path, entry, name["algo"], name["estimator"], int(seed["seed"]), scaled)
+        run = read_run_csv(path, entry, name["algo"], name["estimator"], int(seed["seed"]), scaled)
+        return attach_trigger(run, os.path.join(seed_dir, TRIGGER_NAME))
     stem = os.path.splitext(os.path.basename(path))[0]
     entry = _relative(root, seed_dir) if stem == "communication" else stem
     run = read_run_csv(path, entry, "run", "-", 0)
     run.source = "communication-csv"
+    return attach_trigger(run, os.path.join(seed_dir, TRIGGER_NAME)) if named else run
+
+
+def attach_trigger(run: RunData, path: str) -> RunData:
+    """Add the masks and the trigger's two sides from a ``trigger.csv`` (:data:`~sb3_lapg.callbacks.TRIGGER_FIELDS`)
+    to ``run`` (its first ``K`` iterations; nothing when the file does not exist)."""
+    if not os.path.exists(path):
+        return run
+    try:
+        with open(path, newline="", encoding="utf-8") as file:
+            reader = csv.DictReader(file)
+            if tuple(reader.fieldnames or ()) != TRIGGER_FIELDS:
+                raise RunFileError(f"{path}: expected the columns {list(TRIGGER_FIELDS)}, got {reader.fieldnames}")
+            rows = [(int(r["iteration"]), int(r["learner"]), r["uploaded"] == "1", float(r["innovation_sq"]),
+                     float(r["threshold"])) for r in reader]
+    except (UnicodeDecodeError, csv.Error, TypeError, ValueError) as error:
+        raise RunFileError(f"{path}: not a readable trigger CSV: {' '.join(str(error).split())[:200]}") from None
+    k_max, n_learners = run.n_iterations, 1 + max((r[1] for r in rows), default=-1)
+    if not rows or n_learners > 100_000 or min(r[1] for r in rows) < 0:
+        return run
+    masks = np.zeros((k_max, n_learners), dtype=bool)
+    lhs, rhs = np.full((k_max, n_learners), np.nan), np.full((k_max, n_learners), np.nan)
+    for k, m, uploaded, innovation_sq, threshold in rows:
+        if 1 <= k <= k_max:
+            masks[k - 1, m], lhs[k - 1, m], rhs[k - 1, m] = uploaded, innovation_sq, threshold
+    run.masks, run.innovation_sq, run.threshold = masks, lhs, rhs
     return run
 
 
@@ -173,7 +202,7 @@ def read_zoo_folder(folder: str, algo: str, env: str, exp_id: int) -> RunData:
     seed = _zoo_seed(folder, env, exp_id)
     csv_path = os.path.join(folder, CSV_NAME)
     if os.path.exists(csv_path) and tuple(_header(csv_path) or ()) == CSV_FIELDS:
-        run = read_run_csv(csv_path, env, algo, "-", seed)
+        run = attach_trigger(read_run_csv(csv_path, env, algo, "-", seed), os.path.join(folder, TRIGGER_NAME))
     elif os.path.exists(os.path.join(folder, EVALUATIONS)):
         timesteps, returns = _read_evaluations(os.path.join(folder, EVALUATIONS))
         run = _without_uploads(env, algo, seed, returns, timesteps)
@@ -255,4 +284,4 @@ def _zoo_seed(folder: str, env: str, exp_id: int) -> int:
     return seed if isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0 else exp_id
 
 
-__all__ = ["SOURCES", "read_results", "read_traffic_csv", "read_zoo_folder"]
+__all__ = ["SOURCES", "attach_trigger", "read_results", "read_traffic_csv", "read_zoo_folder"]

@@ -154,6 +154,9 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         self.learner_local_states: th.Tensor = th.empty(0, dtype=th.float64)
         self.layout: LearnerLayout | None = None
         self.communication: CommunicationLedger | None = None
+        #: what the controller received at the last iteration (:class:`Uploads`: the rule's ‖δ∇_m‖² and threshold
+        #: per learner); None before the first
+        self.last_uploads: Uploads | None = None
         self.rule: CommunicationRule | None = None
         self._lagged_gradients: th.Tensor | None = None
         self._anchor_parameters: th.Tensor | None = None
@@ -253,6 +256,9 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         if self.logger.name_to_value:  # values recorded after the last dump (e.g. by a callback)
             self.logger.dump(self.num_timesteps)
         return self
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "last_uploads", "_pending_dump"]
 
     def dump_logs(self, iteration: int = 0) -> None:
         """Deferred to the end of :meth:`train`: SB3 dumps before ``train()``, so the ``train/*`` and ``comm/*``
@@ -442,6 +448,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         self.communication.record(uploaded, self.num_timesteps, uploads.mean_return)
         log_round(self.logger, self.communication, uploads, learning_rate, float(aggregate.norm()), self._n_updates,
                   self.rule.per_episode_gradients)
+        self.last_uploads = uploads  # the trigger's two sides of iteration k, for callbacks (not saved)
         return AppliedUploads(k, uploaded, step_sq_norm, float(aggregate.norm()))
 
 
