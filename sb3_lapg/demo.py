@@ -1,8 +1,9 @@
 """``python -m sb3_lapg.demo``: a short LAPG vs DistPG comparison on CartPole-v1 with 5 heterogeneous learners.
 
-Learner m sees CartPole's reward times c_m = (1, 0.5, 0.25, 0.1, 0.05) (the paper's parallel-RL setting); each
+Learner m sees CartPole's reward times c_m = (1, 0.5, 0.2, 0.1, 0.05) (the paper's parallel-RL setting); each
 iteration every learner collects N = 10 episodes of at most T = 100 steps. Prints, per iteration, both methods'
-return and uploads, then a summary. The settings are those of ``benchmarks/bench_cartpole_lapg.py``.
+return and uploads, then a summary; a progress line on stderr while each method trains. The settings are those of
+``benchmarks/bench_cartpole_lapg.py``, with the paper's c_3 = 0.2 (the benchmark's figures were measured with 0.25).
 """
 
 from __future__ import annotations
@@ -15,13 +16,14 @@ import numpy as np
 import torch as th
 
 from sb3_lapg import LAPG, DistPG
+from sb3_lapg.callbacks import ProgressLine
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
 from sb3_lapg.frontend import EXIT_USAGE, ConfigError, OneLineParser
 from sb3_lapg.validation import check_int
 from sb3_lapg.wrappers import make_learner_vec_env
 
 PROG = "python -m sb3_lapg.demo"
-SCALES = (1.0, 0.5, 0.25, 0.1, 0.05)
+SCALES = (1.0, 0.5, 0.2, 0.1, 0.05)  # the paper's, as in zoo_configs and the docs
 #: most iterations the demo runs (each is 5000 env steps per method)
 MAX_ITERATIONS = 10_000
 
@@ -34,7 +36,8 @@ def train(cls: type[AggregatedPolicyGradient], iterations: int, seed: int) -> Ag
     model = cls("MlpPolicy", env, n_steps=1000, learning_rate=2.5e-3, baseline=True, seed=seed,
                 policy_kwargs=dict(net_arch=[32, 32], optimizer_class=th.optim.SGD,
                                    optimizer_kwargs=dict(momentum=0.6)), **paper)
-    return model.learn(iterations * 1000 * len(SCALES))
+    progress = ProgressLine(cls.__name__, iterations, max(1, iterations // 10), "scaled return")
+    return model.learn(iterations * 1000 * len(SCALES), callback=progress)
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:

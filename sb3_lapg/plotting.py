@@ -148,7 +148,7 @@ def trigger_figure(run: RunData, title: str | None = None, max_learners: int = 6
         ax.plot(k[up], np.where(lhs[up] > 0, lhs[up], np.nan), "o", color="black", markersize=2.5, label="upload")
         ax.set_ylabel(f"learner {m}")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8, loc="upper right", ncol=3)
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), fontsize=8, loc="outside lower center", ncol=3)
     axes[-1, 0].set_xlabel("iteration k")
     fig.suptitle(title or f"{run.entry} {ALGO_NAMES.get(run.algo, run.algo)} seed {run.seed}: the trigger")
     return fig
@@ -183,7 +183,8 @@ def plot_details(runs: list[RunData], out: str, formats: Sequence[str]) -> list[
         stem = file_stem(entry, f"{algo}-{estimator}" if estimator != "-" else algo, f"seed{run.seed}")
         if run.masks is not None:
             written += save_figure(raster_figure(run), [os.path.join(out, f"{stem}_uploads.{f}") for f in formats])
-        if run.innovation_sq is not None and np.isfinite(run.innovation_sq).any():
+        lazy = run.masks is not None and not run.masks.all()  # PG's trigger is "always"
+        if lazy and run.innovation_sq is not None and np.isfinite(run.innovation_sq).any():
             written += save_figure(trigger_figure(run), [os.path.join(out, f"{stem}_trigger.{f}") for f in formats])
     return written
 

@@ -5,13 +5,9 @@ layout, torchrun's RunLog) and compared with what that writer holds in memory.""
 from __future__ import annotations
 
 import os
-from collections import OrderedDict
 
 import numpy as np
 import pytest
-import yaml
-from stable_baselines3 import A2C
-from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_lapg import LAPG
@@ -19,6 +15,7 @@ from sb3_lapg.callbacks import CommunicationCallback
 from sb3_lapg.cli import main
 from sb3_lapg.report import RunFileError
 from sb3_lapg.results import read_results
+from tests.result_sources import MASKS, write_callback_csv, write_torchrun, write_zoo
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*(completed no episode|cut by the end|dropped)")
 
@@ -38,40 +35,13 @@ def sources(tmp_path_factory) -> dict[str, dict]:
 
     # a CommunicationCallback CSV anywhere
     folder = root / "callback"
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=32, seed=0)
-    model.learn(32 * 3 * 5, callback=CommunicationCallback(str(folder / "my_experiment.csv")))
-    out["communication-csv"] = dict(folder=folder, ledger=model.communication)
-
+    ledger = write_callback_csv(folder / "my_experiment.csv").communication
+    out["communication-csv"] = dict(folder=folder, ledger=ledger)
     # RL Zoo's layout written by SB3's own Monitor and EvalCallback: logs/<algo>/<env>_<exp id>/
-    folder = root / "zoo"
-    save_path = folder / "a2c" / "CartPole-v1_1"
-    env = make_vec_env("CartPole-v1", n_envs=2, seed=0, monitor_dir=str(save_path))
-    evaluation = EvalCallback(make_vec_env("CartPole-v1", n_envs=1, seed=1), eval_freq=50, n_eval_episodes=2,
-                              log_path=str(save_path), verbose=0)
-    A2C("MlpPolicy", env, seed=0).learn(500, callback=evaluation)
-    os.makedirs(save_path / "CartPole-v1")
-    with open(save_path / "CartPole-v1" / "args.yml", "w") as file:  # as RL Zoo writes it (yaml.dump, not safe)
-        yaml.dump(OrderedDict([("algo", "a2c"), ("env", "CartPole-v1"), ("seed", 7)]), file)
-    monitors_only = folder / "a2c" / "CartPole-v1_2"  # --no-eval: only the Monitor files
-    env2 = make_vec_env("CartPole-v1", n_envs=2, seed=3, monitor_dir=str(monitors_only))
-    A2C("MlpPolicy", env2, seed=3).learn(600)
-    episodes = [r for e in env2.envs for r in e.get_episode_rewards()]  # the Monitor wrappers' own record
-    lengths = [n for e in env2.envs for n in e.get_episode_lengths()]
-    out["rl-zoo"] = dict(folder=folder, evaluation=evaluation, episodes=episodes, lengths=lengths)
-
+    out["rl-zoo"] = dict(folder=root / "zoo", **write_zoo(root / "zoo"))
     # torchrun's traffic.csv, written by its RunLog
-    from sb3_lapg.torchrun.controller import IterationResult
-    from sb3_lapg.torchrun.runlog import RunLog
-    from sb3_lapg.torchrun.transport import Traffic
-
-    folder = root / "torchrun"
-    log = RunLog(str(folder / "run-a"), 0, ["csv"])
-    masks = [[True, True, True], [False, True, False], [False, False, True], [True, False, False]]
-    for k, mask in enumerate(masks, 1):
-        log.write(IterationResult(k, np.array(mask), np.zeros(3, bool), float(10 * k), 0.1),
-                  timesteps=300 * k, traffic=Traffic(bytes_down=64, bytes_up=40 * sum(mask)), wall_s=0.5)
-    log.close()
-    out["torchrun"] = dict(folder=folder, masks=masks)
+    write_torchrun(root / "torchrun" / "run-a")
+    out["torchrun"] = dict(folder=root / "torchrun", masks=MASKS)
     return out
 
 

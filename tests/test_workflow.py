@@ -65,3 +65,73 @@ def test_a_schedule_that_goes_negative_is_named() -> None:
     with pytest.raises(ValueError, match=r"learning_rate: the schedule gave -0\.\d+ at progress_remaining .* >= 0"):
         model.learn(16 * 2 * 4)
     assert model.communication.n_iterations == 1  # the first iteration's α was 0.4 − ...: fine
+
+
+def test_the_ledger_has_the_iterations_its_repr_shows() -> None:
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, seed=0)
+    model.learn(16 * 2 * 3)
+    ledger = model.communication
+    assert ledger.iterations == ledger.n_iterations == 3 and "iterations=3" in repr(ledger)
+
+
+def test_mlp_policy_on_an_agent_grouped_vec_env_is_the_parallel_setting_as_documented() -> None:
+    """docs/troubleshooting.md: MlpPolicy on an agent-grouped VecEnv makes the agents (× copies) independent
+    learners that share θ; only MultiAgentPolicy takes the multi-agent setting."""
+    import re
+    from pathlib import Path
+
+    from sb3_lapg.envs import cooperative_navigation_v0
+
+    text = Path(__file__).resolve().parents[1].joinpath("docs", "troubleshooting.md").read_text()
+    assert re.search(r"agent-grouped VecEnv to `MlpPolicy` makes the agents independent learners", text)
+    env = cooperative_navigation_v0.agent_vec_env(n_copies=2, N=3, max_cycles=5)
+    model = DistPG("MlpPolicy", env, n_steps=10, seed=0)
+    assert (model.setting, model.n_learners) == ("parallel", 6)
+    model.learn(60)
+    assert model.communication.total_uploads == 6
+    assert DistPG("MultiAgentPolicy", env, n_steps=10).n_learners == 3  # learner m is agent m
+    with pytest.raises(ValueError, match="MultiAgentPolicy' and the multi-agent setting go together"):
+        DistPG("MlpPolicy", env, n_steps=10, setting="multi_agent")
+
+
+def test_reward_scales_are_the_same_in_the_readme_the_docs_the_demo_and_the_config() -> None:
+    import re
+    from pathlib import Path
+
+    import yaml
+
+    from sb3_lapg.demo import SCALES
+    from sb3_lapg.resources import packaged_config
+
+    root = Path(__file__).resolve().parents[1]
+    found = {name: [float(x) for x in re.findall(r"reward_scales=\[([^\]]*)\]", (root / name).read_text())[0]
+                    .split(",")] for name in ("README.md", "docs/quickstart.md")}
+    with open(packaged_config("lapg")) as file:
+        config = yaml.safe_load(file)["CartPole-v1"]["vec_env_wrapper"][0]
+    packaged = next(iter(config.values()))["reward_scales"]
+    assert found["README.md"] == found["docs/quickstart.md"] == list(SCALES) == packaged == [1.0, 0.5, 0.2, 0.1, 0.05]
+
+
+def test_help_and_docs_name_every_flag_without_raw_braces(capsys) -> None:
+    from pathlib import Path
+
+    from sb3_lapg.cli import main
+
+    for command in ("train", "compare"):
+        with pytest.raises(SystemExit):
+            main([command, "-h"])
+        text = capsys.readouterr().out
+        assert "{algo}" not in text and "zoo_configs/<algo>.yml" in text
+        assert "--verbose {0,1,2}" in text
+    docs = Path(__file__).resolve().parents[1].joinpath("docs", "cli.md").read_text()
+    assert "| `--verbose` |" in docs
+
+
+def test_every_env_the_readme_says_the_defaults_learn_has_a_packaged_entry(tmp_path, capsys) -> None:
+    """README: the defaults learn CartPole, Acrobot and Pendulum; `train --env Acrobot-v1` finds an entry."""
+    from sb3_lapg.cli import main
+
+    for algo in ("lapg", "distpg"):
+        assert main(["train", "--algo", algo, "--env", "Acrobot-v1", "-n", "1", "-f", str(tmp_path),
+                     "--log-every", "0", "-params", "n_steps:20"]) == 0
+    assert "Acrobot-v1 distpg-gpomdp seed 0: trained, 1 iteration" in capsys.readouterr().out

@@ -261,12 +261,16 @@ def test_sampler_and_converter_agree_and_are_registered() -> None:
     from sb3_lapg.zoo.train import register_algos
 
     register_algos()
-    params = {"learning_rate": 0.003, "n_steps": 200, "baseline": True, "D": 4, "xi_times_D": 2.0}
+    params = {"learning_rate": 0.003, "n_steps": 200, "baseline": "critic", "D": 4, "xi_times_D": 2.0}
     sampled = HYPERPARAMS_SAMPLER["lapg"](optuna.trial.FixedTrial(params), 0, 5, {})
     assert sampled == convert_lapg_params(params) == HYPERPARAMS_CONVERTER["lapg"](params)
     assert sampled["xi"] == pytest.approx(0.5) and sampled["D"] == 4
     distpg = HYPERPARAMS_SAMPLER["distpg"](optuna.trial.FixedTrial(params), 0, 5, {})
-    assert distpg == {"learning_rate": 0.003, "n_steps": 200, "baseline": True}
+    assert distpg == {"learning_rate": 0.003, "n_steps": 200, "baseline": "critic"}  # the critic is searched
+    for baseline in ("none", "leave_one_out"):
+        trial = optuna.trial.FixedTrial({**params, "baseline": baseline})
+        assert HYPERPARAMS_SAMPLER["distpg"](trial, 0, 5, {})["baseline"] == baseline
+    assert convert_lapg_params({**params, "baseline": True})["baseline"] is True  # a study stored before
     LAPG("MlpPolicy", "CartPole-v1", n_envs=2, **sampled)  # every sampled key is a constructor argument
     DistPG("MlpPolicy", "CartPole-v1", n_envs=2, **distpg)
 

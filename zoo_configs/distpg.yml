@@ -255,3 +255,8 @@ Pendulum-v1:
   n_steps: 2000                   # N = 10 episodes of T = 200 steps (Pendulum's time limit)
   gamma: 0.99
   estimator: gpomdp
+
+Acrobot-v1:                       # the package defaults, as measured in docs/benchmarks.md ("Defaults")
+  n_envs: 5
+  n_timesteps: 100000             # K = 40 iterations of 5 x 500 steps
+  policy: MlpPolicy

@@ -336,3 +336,8 @@ Pendulum-v1:
   movement: step                  # the paper's movement term (the package default is 'gradient')
   innovation: stale               # the paper's rule (the package defaults are same_sample and window_mean)
   upload: fresh
+
+Acrobot-v1:                       # the package defaults, as measured in docs/benchmarks.md ("Defaults")
+  n_envs: 5
+  n_timesteps: 100000             # K = 40 iterations of 5 x 500 steps
+  policy: MlpPolicy

@@ -185,6 +185,10 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         if getattr(self, "algorithm", type(self).__name__) != type(self).__name__:
             raise ValueError(f"this file holds a {self.algorithm} model; load it with {self.algorithm}.load, not "
                              f"{type(self).__name__}.load (their communication rules differ)")
+        uses_joint_policy = isinstance(self.policy_class, type) and issubclass(self.policy_class, MultiAgentPolicy)
+        if self.setting == "auto" and not uses_joint_policy:
+            # a single-agent policy on an agent-grouped VecEnv: every agent is a learner sharing θ (parallel RL)
+            self.setting = "parallel"
         if self.env is not None:
             layout = resolve_layout(self.setting, self.env)
             if self.layout is None:
@@ -192,7 +196,6 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
             elif layout.n_learners == self.layout.n_learners:
                 self.layout = layout  # the same learners (e.g. another number of world copies)
             # else: loaded onto an env with other learners, for prediction; learn() refuses it
-        uses_joint_policy = isinstance(self.policy_class, type) and issubclass(self.policy_class, MultiAgentPolicy)
         if uses_joint_policy != (self.layout.setting == "multi_agent"):
             raise ValueError(
                 "policy='MultiAgentPolicy' and the multi-agent setting go together: use it with an agent-grouped "

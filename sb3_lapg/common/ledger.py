@@ -54,6 +54,11 @@ class CommunicationLedger:
         return len(self._uploads)
 
     @property
+    def iterations(self) -> int:
+        """The same as :attr:`n_iterations` (the name ``repr`` shows)."""
+        return self.n_iterations
+
+    @property
     def uploads(self) -> np.ndarray:
         """Boolean array ``(iterations, M)``: entry ``[k, m]`` is whether learner m uploaded at iteration k+1."""
         if not self._uploads:

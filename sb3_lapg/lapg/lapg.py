@@ -104,7 +104,8 @@ class LAPG(AggregatedPolicyGradient):
         upload itself, ‖ḡ_m − ∇̂_m(θ̂_m)‖² (whose noise shrinks as the window grows: combine it with
         ``max_staleness``); with ``"same_sample"`` the test is unchanged. Messages and their sizes are those of
         ``"fresh"``
-    :param setting: ``"auto"`` (multi-agent for an agent-grouped VecEnv, else parallel), ``"parallel"`` or
+    :param setting: ``"auto"`` (multi-agent for ``MultiAgentPolicy`` on an agent-grouped VecEnv, else parallel:
+        ``MlpPolicy`` on an agent-grouped VecEnv makes every agent a learner sharing θ), ``"parallel"`` or
         ``"multi_agent"``
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
     :param n_episodes: collect exactly N whole episodes per sub-env per iteration, as the paper samples N episodes

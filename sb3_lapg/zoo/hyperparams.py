@@ -8,7 +8,7 @@ Searched (Optuna parameter names):
 * ``learning_rate``: the stepsize α, log-uniform in [1e-4, 3e-2];
 * ``n_steps``: N·T steps per learner per iteration, one of :data:`N_STEPS` (multiples of the common time limits
   20, 100, 200 and 500, so that N = ``n_steps`` / T whole episodes fit);
-* ``baseline``: the leave-one-out baseline on or off;
+* ``baseline``: ``"none"``, ``"leave_one_out"`` or ``"critic"`` (the local critics, the package default);
 * LAPG only: ``D`` (1 to 20) and ``xi_times_D`` = ξ·D, log-uniform in [0.1, 10] (the paper's ξ = 1/D is 1), so
   ``xi`` = ``xi_times_D`` / D.
 
@@ -19,6 +19,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from sb3_lapg.common.env_info import BASELINES
+
 #: the ``n_steps`` values a trial chooses from
 N_STEPS = (100, 200, 500, 1000, 2000, 5000)
 LEARNING_RATE = (1e-4, 3e-2)
@@ -28,8 +30,9 @@ XI_TIMES_D = (0.1, 10.0)
 
 def convert_distpg_params(params: dict[str, Any]) -> dict[str, Any]:
     """DistPG hyper-parameters from a trial's parameters."""
+    baseline = params["baseline"]  # a study stored before the critic was searched holds True / False
     return {"learning_rate": float(params["learning_rate"]), "n_steps": int(params["n_steps"]),
-            "baseline": bool(params["baseline"])}
+            "baseline": bool(baseline) if isinstance(baseline, bool) else str(baseline)}
 
 
 def convert_lapg_params(params: dict[str, Any]) -> dict[str, Any]:
@@ -43,7 +46,7 @@ def convert_lapg_params(params: dict[str, Any]) -> dict[str, Any]:
 def _sample_common(trial: Any) -> dict[str, Any]:
     return {"learning_rate": trial.suggest_float("learning_rate", *LEARNING_RATE, log=True),
             "n_steps": trial.suggest_categorical("n_steps", list(N_STEPS)),
-            "baseline": trial.suggest_categorical("baseline", [False, True])}
+            "baseline": trial.suggest_categorical("baseline", list(BASELINES))}
 
 
 def sample_distpg_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
