@@ -17,6 +17,7 @@ import os
 import re
 import shlex
 import shutil
+import textwrap
 import warnings
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from sb3_lapg.common.base_class import AggregatedPolicyGradient
 
 REPO = Path(__file__).resolve().parents[1]
 FILES = ["README.md", *sorted(str(p.relative_to(REPO)) for p in (REPO / "docs").glob("*.md"))]
-BLOCK = re.compile(r"^```(python|bash)\n(.*?)^```", re.S | re.M)
+BLOCK = re.compile(r"^([ \t]*)```(python|bash)\n(.*?)^\1```", re.S | re.M)  # also indented, in a list item
 #: command-line programs whose lines the named tests run (in a fresh venv or with several processes)
 ELSEWHERE = {
     "python -m sb3_lapg.zoo": "tests/test_wheel.py::test_zoo_every_verb_the_docs_show, tests/test_zoo.py",
@@ -71,7 +72,7 @@ FRAGMENTS = {("docs/algorithms.md", "alpha = model.set_round_learning_rate(progr
 
 def snippets(name: str) -> list[tuple[str, str]]:
     text = (REPO / name).read_text(encoding="utf-8")
-    return [(m.group(1), m.group(2)) for m in BLOCK.finditer(text)]
+    return [(m.group(2), textwrap.dedent(m.group(3))) for m in BLOCK.finditer(text)]
 
 
 def first_line(code: str) -> str:
