@@ -173,8 +173,7 @@ def build_config(
         raise ConfigError(f"--algo {short(algo)} is invalid: allowed values are {sorted(ALGOS)}")
     if not env_id:
         raise ConfigError("--env is required (a registered Gymnasium env id, e.g. CartPole-v1)")
-    if env_id not in gym.registry:
-        raise ConfigError(f"--env {short(env_id)} is not a registered Gymnasium env id")
+    env_id, conf_file, config_name = resolve_env(algo, env_id, conf_file, config_name)
     flag = "-params" if params else "--hp"
     overrides = parse_hp(hp, "--hp")
     _check_hp(overrides, algo, "--hp")
@@ -182,9 +181,12 @@ def build_config(
     _check_hp(from_params, algo, "-params")
     overrides.update(from_params)
     experiment, given = _entry(algo, env_id, conf_file, config_name, overrides, flag)
-    if experiment.vec_env_wrappers or experiment.callbacks:
-        raise ConfigError("vec_env_wrapper and callback are not supported by the distributed runner (each learner "
-                          "owns a one-env VecEnv, the controller none); remove them")
+    wrapper_scales = _reward_scales_of_wrappers(experiment)
+    if wrapper_scales is not None:
+        if given.get("reward_scales") is not None:
+            raise ConfigError(f"reward_scales and vec_env_wrapper {REWARD_SCALES_WRAPPER} both set the learners' "
+                              "reward scales; keep one")
+        given["reward_scales"] = wrapper_scales
     if given.get("setting", "auto") not in ("auto", "parallel"):
         raise ConfigError(f"setting={short(given['setting'])} is invalid for the distributed runner: only the "
                           "parallel setting (one env per learner process) is supported")
@@ -226,6 +228,53 @@ def build_config(
                      seed=int(seed), policy=experiment.policy, policy_kwargs=dict(experiment.policy_kwargs),
                      env_kwargs=dict(experiment.env_kwargs), hyperparams=dict(experiment.hyperparams),
                      reward_scales=scales, env_wrappers=list(experiment.env_wrappers), **run_options)
+
+
+#: the one VecEnv wrapper the runner honours: learner m's reward scale c_m, which each learner applies itself
+REWARD_SCALES_WRAPPER = "sb3_lapg.zoo.wrappers.learner_reward_scales"
+
+
+def resolve_env(algo: str, env: str, conf_file: str | None, config_name: str | None
+                ) -> tuple[str, str | None, str | None]:
+    """``(env_id, conf_file, config_name)`` for ``--env``: a Gymnasium id, or, as ``sb3-lapg train`` takes it, the
+    name of an entry (an experiment name, whose ``env_id`` key names the env) of ``-conf`` or, without ``-conf``,
+    of the packaged ``zoo_configs/<algo>.yml``."""
+    if env in gym.registry or config_name is not None:
+        if env not in gym.registry:
+            raise ConfigError(f"--env {short(env)} is not a registered Gymnasium env id")
+        return env, conf_file, config_name
+    from sb3_lapg.resources import packaged_config
+
+    path = conf_file or packaged_config(algo)
+    entry = core_config.read_config_file(path).data.get(env)
+    if not isinstance(entry, dict):
+        raise ConfigError(f"--env {short(env)} is neither a registered Gymnasium env id nor an entry of '{path}'")
+    env_id = entry.get("env_id", env)
+    if not isinstance(env_id, str) or env_id not in gym.registry:
+        raise ConfigError(f"entry {short(env)} of '{path}': env_id={short(env_id)} is not a registered Gymnasium "
+                          "env id")
+    return env_id, path, env
+
+
+def _reward_scales_of_wrappers(experiment: core_config.ExperimentConfig) -> list[Any] | None:
+    """The reward scales of a :data:`REWARD_SCALES_WRAPPER` ``vec_env_wrapper`` (None: there is none); any other
+    wrapper or callback is refused in one line naming it and why."""
+    scales = None
+    for fn, kwargs in experiment.vec_env_wrappers:
+        name = f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', fn)}"
+        if name != REWARD_SCALES_WRAPPER:
+            raise ConfigError(
+                f"vec_env_wrapper {short(name)} cannot be honoured by the distributed runner: each learner process "
+                f"owns a one-env VecEnv and the controller none, so only {REWARD_SCALES_WRAPPER} (learner m's "
+                "reward scale) is translated; " + (
+                    "the multi-agent setting is not supported either (use sb3-lapg train)"
+                    if name.endswith("agent_learners") else "remove it, or train with sb3-lapg train"))
+        scales = list(kwargs.get("reward_scales") or [])
+    for cls, _ in experiment.callbacks:
+        name = f"{getattr(cls, '__module__', '')}.{getattr(cls, '__qualname__', cls)}"
+        raise ConfigError(f"callback {short(name)} cannot be honoured by the distributed runner: the controller "
+                          "runs no SB3 learn() loop to call it; remove it, or train with sb3-lapg train")
+    return scales
 
 
 def _is_int(value: Any) -> bool:
