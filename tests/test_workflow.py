@@ -135,3 +135,43 @@ def test_every_env_the_readme_says_the_defaults_learn_has_a_packaged_entry(tmp_p
         assert main(["train", "--algo", algo, "--env", "Acrobot-v1", "-n", "1", "-f", str(tmp_path),
                      "--log-every", "0", "-params", "n_steps:20"]) == 0
     assert "Acrobot-v1 distpg-gpomdp seed 0: trained, 1 iteration" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("policy", ["MultiAgentPolicy", "MlpPolicy"])
+def test_predict_takes_a_parallel_envs_observation_dict(policy: str) -> None:
+    """``env.step(model.predict(obs)[0])`` on a PettingZoo ParallelEnv: the same actions as the rows of the
+    agent-grouped VecEnv the model was trained on."""
+    import numpy as np
+
+    from sb3_lapg.envs import cooperative_navigation_v0
+    from sb3_lapg.wrappers.agent_vec_env import AgentVecEnv
+
+    model = DistPG(policy, cooperative_navigation_v0.agent_vec_env(n_copies=1, N=3, max_cycles=5), n_steps=10,
+                   seed=0)
+    model.learn(30)
+    par = cooperative_navigation_v0.parallel_env(N=3, max_cycles=5)
+    obs, _ = par.reset(seed=4)
+    venv = AgentVecEnv([lambda: cooperative_navigation_v0.parallel_env(N=3, max_cycles=5)])
+    venv.seed(4)
+    rows = venv.reset()
+    for _ in range(4):
+        actions, _ = model.predict(obs, deterministic=True)
+        expected, _ = model.predict(rows, deterministic=True)
+        assert list(actions) == par.agents and [int(actions[a]) for a in par.agents] == list(expected)
+        obs, *_ = par.step(actions)
+        rows, *_ = venv.step(expected)
+        np.testing.assert_allclose(np.stack([obs[a] for a in par.agents]), rows, rtol=1e-6)
+    with pytest.raises(ValueError, match=r"observation\['agent_0'\] has shape \(2,\)"):
+        model.predict({"agent_0": np.zeros(2), "agent_1": np.zeros(2)})
+
+
+def test_heterogeneous_agents_are_refused_in_one_line_with_the_remedy() -> None:
+    from mpe2 import simple_adversary_v3
+
+    from sb3_lapg.wrappers.agent_vec_env import AgentVecEnv
+
+    with pytest.raises(ValueError) as error:
+        AgentVecEnv([lambda: simple_adversary_v3.parallel_env()])  # the adversary sees less than the good agents
+    message = str(error.value)
+    assert "\n" not in message and "Heterogeneous agents are not supported" in message
+    assert "pad_observations_v0" in message

@@ -28,6 +28,7 @@ from stable_baselines3.common.utils import update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_lapg.common import gradients
+from sb3_lapg.common.agent_dict import AgentDictPredict
 from sb3_lapg.common.alignment import warn_mid_iteration
 from sb3_lapg.common.batch import LearnerBatch
 from sb3_lapg.common.critics import LocalCritics, critic_inputs, fit_on_rollout, resolve_critic_kwargs
@@ -55,7 +56,7 @@ SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
 DEFAULT_N_ENVS = 5
 
 
-class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
+class AggregatedPolicyGradient(AgentDictPredict, EpisodeRollouts, ModelState, OnPolicyAlgorithm):
     """Base class of :class:`~sb3_lapg.DistPG` and :class:`~sb3_lapg.LAPG`: an SB3 on-policy algorithm that steps
     along an aggregate of M learners' policy gradients. Subclasses choose the communication rule
     (:attr:`rule_class`, built by :meth:`make_rule`). See :class:`~sb3_lapg.LAPG` for the arguments and their paper

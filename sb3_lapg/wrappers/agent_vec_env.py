@@ -66,7 +66,9 @@ class AgentVecEnv(AgentGroupingMixin, VecEnv):
                     raise ValueError(
                         "all agents must share one observation space and one action space; "
                         f"{agents[0]} of copy 0 has {obs_space} / {act_space}, {a} of copy {c} has "
-                        f"{env.observation_space(a)} / {env.action_space(a)}"
+                        f"{env.observation_space(a)} / {env.action_space(a)}. Heterogeneous agents are not "
+                        "supported (an SB3 VecEnv and MultiAgentPolicy have one space each): pad them to one "
+                        "(SuperSuit's pad_observations_v0 / pad_action_space_v0)"
                     )
         if not isinstance(obs_space, spaces.Box):
             raise ValueError(f"the agents' observation space must be a gymnasium Box, got {obs_space}")
