@@ -321,7 +321,7 @@ def test_full_disk_keeps_the_last_good_checkpoint(tmp_path: Path, capsys, monkey
     monkeypatch.setattr(LAPG, "save", real_save)
     assert LAPG.load(directory / "checkpoint.zip").communication.n_iterations == 1
     assert sorted(p.name for p in directory.iterdir()) == [".lock", "checkpoint.zip", "communication.csv",
-                                                            "config.yml"]
+                                                            "config.yml", "trigger.csv"]
 
 
 # ------------------------------------------------------------------------ item 5: runs clobbering each other
