@@ -122,6 +122,7 @@ def raster_figure(run: RunData, title: str | None = None) -> Any:
     ax.imshow(masks, aspect="auto", cmap="Greys", vmin=0, vmax=1, interpolation="nearest",
               extent=(0.5, masks.shape[1] + 0.5, masks.shape[0] - 0.5, -0.5))
     ax.set_xlabel("iteration k")
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_ylabel("learner m")
     ax.set_yticks(range(masks.shape[0]))
     share = masks.mean() if masks.size else 0.0
@@ -150,6 +151,7 @@ def trigger_figure(run: RunData, title: str | None = None, max_learners: int = 6
         ax.grid(alpha=0.3)
     fig.legend(*axes[0, 0].get_legend_handles_labels(), fontsize=8, loc="outside lower center", ncol=3)
     axes[-1, 0].set_xlabel("iteration k")
+    axes[-1, 0].xaxis.get_major_locator().set_params(integer=True)
     fig.suptitle(title or f"{run.entry} {ALGO_NAMES.get(run.algo, run.algo)} seed {run.seed}: the trigger")
     return fig
 
