@@ -71,7 +71,7 @@ def _walk(root: str) -> Iterable[RunData | None]:
     for folder, dirs, files in os.walk(root):
         dirs[:] = sorted(d for d in dirs if d not in _SKIP_DIRS and not d.startswith((".", "sb3_resumed_at_")))
         names = set(files)
-        zoo = _zoo_names(root, folder)
+        zoo = _zoo_names(folder)
         if zoo is not None and (EVALUATIONS in names or CSV_NAME in names
                                 or any(f.endswith(MONITOR_SUFFIX) for f in names)):
             yield read_zoo_folder(folder, *zoo)
@@ -89,8 +89,7 @@ def _read_file(path: str) -> RunData | None:
     if name == TRAFFIC_CSV:
         return read_traffic_csv(path, os.path.basename(folder))
     if name == EVALUATIONS:
-        return read_zoo_folder(folder, *(_zoo_names(os.path.dirname(os.path.dirname(folder)), folder)
-                                         or ("zoo", os.path.basename(folder), 0)))
+        return read_zoo_folder(folder, *(_zoo_names(folder) or ("zoo", os.path.basename(folder), 0)))
     return _read_csv(os.path.dirname(folder), path, strict=True)
 
 
@@ -99,10 +98,11 @@ def _relative(root: str, folder: str) -> str:
     return os.path.basename(os.path.abspath(root)) if rel == "." else rel.replace(os.sep, "/")
 
 
-def _zoo_names(root: str, folder: str) -> tuple[str, str, int] | None:
+def _zoo_names(folder: str) -> tuple[str, str, int] | None:
     """``(algo, env, exp id)`` when ``folder`` is ``<root>/.../<algo>/<env>_<exp id>`` (RL Zoo's layout)."""
+    folder = os.path.abspath(folder)  # the run folder itself may be the root the user named
     match = _ZOO_DIR.match(os.path.basename(folder))
-    if match is None or os.path.abspath(folder) == os.path.abspath(root):
+    if match is None:
         return None
     algo = os.path.basename(os.path.dirname(folder))
     if not re.fullmatch(r"[a-z0-9_]+", algo) or _SEED_DIR.match(os.path.basename(folder)):

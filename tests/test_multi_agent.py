@@ -489,7 +489,10 @@ def test_bad_policy_arguments_are_named() -> None:
 
 def test_multi_agent_policy_requires_grouped_env_and_vice_versa() -> None:
     env = cooperative_navigation_v0.agent_vec_env(n_copies=2, N=2, max_cycles=5)
+    # docs/troubleshooting.md: MlpPolicy on an agent-grouped VecEnv makes the agents independent parallel learners
+    # that share θ ("auto" resolves to the parallel setting for a single-agent policy; issue 23)
+    assert LAPG("MlpPolicy", env).n_learners == 4
     with pytest.raises(ValueError, match="MultiAgentPolicy"):
-        LAPG("MlpPolicy", env)
+        LAPG("MlpPolicy", env, setting="multi_agent")
     model = LAPG("MlpPolicy", env, setting="parallel", n_steps=10)  # agents as independent parallel learners
     assert model.n_learners == 4

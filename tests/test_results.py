@@ -73,6 +73,8 @@ def test_reads_rl_zoo_folders(sources) -> None:
     assert list(evaluated.timesteps) == list(evaluation.evaluations_timesteps)
     np.testing.assert_allclose(evaluated.returns, np.mean(evaluation.evaluations_results, axis=1))
     assert np.isnan(evaluated.uploads).all()  # A2C: no uploads to count
+    (alone,) = read_results(str(zoo["folder"] / "a2c" / "CartPole-v1_1"))  # the run folder itself
+    assert (alone.algo, alone.seed, list(alone.timesteps)) == ("a2c", 7, list(evaluated.timesteps))
     assert monitored.seed == 2  # no args.yml: the experiment id
     assert sorted(monitored.returns) == sorted(zoo["episodes"])
     assert monitored.timesteps[-1] == sum(zoo["lengths"]) and np.all(np.diff(monitored.timesteps) > 0)
