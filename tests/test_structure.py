@@ -8,7 +8,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "sb3_lapg"
 #: modules that drive a model from outside and must not touch its private members
-DRIVERS = ["torchrun", "zoo", "cli.py", "config.py", "report.py", "plotting.py", "demo.py", "callbacks.py"]
+DRIVERS = ["torchrun", "zoo", "cli.py", "config.py", "report.py", "plotting.py", "demo.py", "callbacks.py",
+           "results.py", "video.py"]
 
 
 def module_name(path: Path) -> str:
