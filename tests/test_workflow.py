@@ -175,3 +175,41 @@ def test_heterogeneous_agents_are_refused_in_one_line_with_the_remedy() -> None:
     message = str(error.value)
     assert "\n" not in message and "Heterogeneous agents are not supported" in message
     assert "pad_observations_v0" in message
+
+
+def test_max_grad_norm_clips_the_step_not_the_uploads() -> None:
+    """SB3's gradient clipping on the controller's step direction: with SGD (no momentum) the first step is
+    exactly α · max_grad_norm long; the lagged gradients (what the learners uploaded) are unclipped."""
+    import torch as th
+
+    def model(**kwargs):
+        return DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=32, seed=0,
+                      learning_rate=0.1, baseline=False, policy_kwargs=dict(optimizer_class=th.optim.SGD), **kwargs)
+
+    # each model is built and trained before the next (SB3 seeds torch's global generator when a model is built)
+    free = model()
+    start = free.parameter_vector().clone()
+    free.learn(64)
+    clipped = model(max_grad_norm=1.0)
+    th.testing.assert_close(start, clipped.parameter_vector(), rtol=0, atol=0)
+    clipped.learn(64)
+    aggregate = free.lagged_gradients.sum(dim=0)
+    assert float(aggregate.norm()) > 10  # long enough to be clipped
+    th.testing.assert_close(clipped.lagged_gradients, free.lagged_gradients)  # the same uploads
+    step = clipped.parameter_vector() - start
+    assert float(step.norm()) == pytest.approx(0.1 * 1.0, rel=1e-4)
+    th.testing.assert_close(step / step.norm(), -aggregate / aggregate.norm(), rtol=1e-3, atol=1e-5)
+    th.testing.assert_close(free.parameter_vector() - start, -0.1 * aggregate, rtol=1e-4, atol=1e-7)
+    inf = model(max_grad_norm=float("inf"))  # the default: no clipping, bit for bit
+    inf.learn(64)
+    th.testing.assert_close(inf.parameter_vector(), free.parameter_vector(), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(max_grad_norm=0.0), r"max_grad_norm=0.0 is invalid"),
+    (dict(max_grad_norm=float("nan")), r"max_grad_norm=nan is invalid"),
+    (dict(ent_coef=0.01), r"ent_coef=0.01 is not supported: .* leave ent_coef at 0"),
+])
+def test_sb3_on_policy_arguments_are_checked_by_name(kwargs, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        LAPG("MlpPolicy", "CartPole-v1", n_steps=16, **kwargs)

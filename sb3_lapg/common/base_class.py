@@ -38,13 +38,22 @@ from sb3_lapg.common.estimators import ESTIMATORS, Estimator
 from sb3_lapg.common.layout import SETTINGS, LearnerLayout, resolve_layout
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.legacy import upgrade
+from sb3_lapg.common.logging_steps import DeferredDump, check_on_policy_arguments
 from sb3_lapg.common.model_state import ModelState, rule_hyperparameter
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
 from sb3_lapg.common.rollouts import EpisodeRollouts
-from sb3_lapg.common.rounds import AppliedUploads, LearnerStepResult, Uploads, log_entropy, log_round, optimizer_step
+from sb3_lapg.common.rounds import (
+    AppliedUploads,
+    LearnerStepResult,
+    Uploads,
+    clip_direction,
+    log_entropy,
+    log_round,
+    optimizer_step,
+)
 from sb3_lapg.common.rules import CommunicationRule, Decision
 from sb3_lapg.common.train_mode import check_train_mode_layers, update_running_statistics
 from sb3_lapg.common.user_warnings import find_user_stacklevel
@@ -56,7 +65,7 @@ SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
 DEFAULT_N_ENVS = 5
 
 
-class AggregatedPolicyGradient(AgentDictPredict, EpisodeRollouts, ModelState, OnPolicyAlgorithm):
+class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, ModelState, OnPolicyAlgorithm):
     """Base class of :class:`~sb3_lapg.DistPG` and :class:`~sb3_lapg.LAPG`: an SB3 on-policy algorithm that steps
     along an aggregate of M learners' policy gradients. Subclasses choose the communication rule
     (:attr:`rule_class`, built by :meth:`make_rule`). See :class:`~sb3_lapg.LAPG` for the arguments and their paper
@@ -84,6 +93,8 @@ class AggregatedPolicyGradient(AgentDictPredict, EpisodeRollouts, ModelState, On
         setting: str = "auto",
         n_envs: int | None = None,
         n_episodes: int | None = None,
+        max_grad_norm: float = float("inf"),
+        ent_coef: float = 0.0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -106,6 +117,7 @@ class AggregatedPolicyGradient(AgentDictPredict, EpisodeRollouts, ModelState, On
         check_choice("setting", setting, SETTINGS)
         if n_episodes is not None:
             check_int("n_episodes", n_episodes, minimum=1, maximum=n_steps)
+        check_on_policy_arguments(max_grad_norm, ent_coef)
         if n_envs is not None:
             check_int("n_envs", n_envs, minimum=1, maximum=MAX_LEARNERS)
         if isinstance(env, str):
@@ -125,7 +137,7 @@ class AggregatedPolicyGradient(AgentDictPredict, EpisodeRollouts, ModelState, On
             gae_lambda=1.0,  # unused: no critic
             ent_coef=0.0,
             vf_coef=0.0,
-            max_grad_norm=float("inf"),
+            max_grad_norm=float(max_grad_norm),
             use_sde=False,
             sde_sample_freq=-1,
             stats_window_size=stats_window_size,
@@ -261,19 +273,6 @@ class AggregatedPolicyGradient(AgentDictPredict, EpisodeRollouts, ModelState, On
             self.logger.dump(self.num_timesteps)
         return self
 
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "last_uploads", "_pending_dump"]
-
-    def dump_logs(self, iteration: int = 0) -> None:
-        """Deferred to the end of :meth:`train`: SB3 dumps before ``train()``, so the ``train/*`` and ``comm/*``
-        values of iteration k would reach TensorBoard at the step of iteration k + 1, one row off the CSV."""
-        self._pending_dump = iteration
-
-    def _dump_pending_logs(self) -> None:
-        iteration = getattr(self, "_pending_dump", None)
-        if iteration is not None:
-            self._pending_dump = None
-            super().dump_logs(iteration)
 
     def _setup_model_buffers(self) -> None:
         self.rollout_buffer = self.rollout_buffer_class(
@@ -442,12 +441,14 @@ class AggregatedPolicyGradient(AgentDictPredict, EpisodeRollouts, ModelState, On
         lagged[mask] = lagged[mask] + innovations[mask]
         aggregate = lagged.sum(dim=0)  # ∇̂^k = Σ_m ∇̂_m(θ̂_m^k)
         theta = self.parameter_vector()
+        # max_grad_norm rescales the step direction only: the lagged gradients and the innovations stay unclipped
+        direction = clip_direction(aggregate, self.max_grad_norm)
         # raises, restoring θ and the optimizer, if the step is not finite
-        step_sq_norm = optimizer_step(self.policy, aggregate, k)
+        step_sq_norm = optimizer_step(self.policy, direction, k)
         self._lagged_gradients = lagged
         # θ̂_m = θ^k for the learners in M^k: the controller knows it without being told
         self._anchor_parameters[mask] = theta.to(self._anchor_parameters.dtype)
-        self.rule.observe_round(uploaded, step_sq_norm, float(learning_rate**2 * (aggregate.double() ** 2).sum()))
+        self.rule.observe_round(uploaded, step_sq_norm, float(learning_rate**2 * (direction.double() ** 2).sum()))
         self._n_updates += 1
         self.communication.record(uploaded, self.num_timesteps, uploads.mean_return)
         log_round(self.logger, self.communication, uploads, learning_rate, float(aggregate.norm()), self._n_updates,

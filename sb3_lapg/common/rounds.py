@@ -141,6 +141,15 @@ def log_entropy(logger: Logger, policy: BasePolicy, buffer: RolloutBuffer, learn
         logger.record(f"train/learner_{m}/entropy", float(entropy[:, learner_of == m].mean()))
 
 
+def clip_direction(direction: th.Tensor, max_norm: float) -> th.Tensor:
+    """``direction`` rescaled to norm ``max_norm`` when it is longer (SB3's ``clip_grad_norm_`` on the aggregate
+    step direction); the same tensor, untouched, when ``max_norm`` is infinite or it is short enough."""
+    if not np.isfinite(max_norm):
+        return direction
+    norm = float(direction.norm())
+    return direction * (max_norm / norm) if norm > max_norm else direction
+
+
 def optimizer_step(policy: BasePolicy, direction: th.Tensor, iteration: int) -> float:
     """One optimizer step along ``direction`` (a loss gradient); ‖θ^{k+1} − θ^k‖². A non-finite result is
     undone (θ and the optimizer's state restored) and raised."""

@@ -34,6 +34,9 @@ class DistPG(AggregatedPolicyGradient):
     :param setting: ``"auto"``, ``"parallel"`` or ``"multi_agent"`` (see :class:`~sb3_lapg.LAPG`)
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
     :param n_episodes: collect exactly N whole episodes per sub-env per iteration (see :class:`~sb3_lapg.LAPG`)
+    :param max_grad_norm: the aggregate step direction is rescaled to this norm when longer (default ``inf``: none;
+        see :class:`~sb3_lapg.LAPG`)
+    :param ent_coef: only 0 (see :class:`~sb3_lapg.LAPG`)
     :param stats_window_size: window size for the rollout logging (episodes)
     :param tensorboard_log: the log location for TensorBoard (if None, no logging)
     :param policy_kwargs: additional arguments for the policy; the default optimizer is Adam (the paper's is

@@ -112,6 +112,14 @@ class LAPG(AggregatedPolicyGradient):
         (for variable-length environments); ``n_steps`` then caps the steps per sub-env. ``None`` (default): a
         fixed ``n_steps`` per sub-env, the trailing cut episode dropped. In the multi-agent setting a sub-env's
         episodes are its world copy's, so learner m gets N episodes per copy
+    :param max_grad_norm: the controller's step direction ∇̂^k = Σ_m ∇̂_m(θ̂_m) is rescaled to this norm when it is
+        longer, before the optimizer's step (SB3's gradient clipping, applied to the aggregate). The learners'
+        gradients, the lagged gradients, the innovations and the left-hand side of eq. (15) are unclipped; the rule's
+        movement term sees the step actually taken (‖θ^{k+1} − θ^k‖², or α²‖clipped ∇̂^k‖² with
+        ``movement="gradient"``); ``train/grad_norm`` logs the unclipped norm. Default ``inf``: no clipping, the
+        paper's step (SB3's A2C uses 0.5)
+    :param ent_coef: only 0 (the default) is accepted: the estimators are unbiased for the return's gradient, and an
+        entropy bonus would change what the innovations and eq. (15) measure; any other value is a one-line error
     :param stats_window_size: window size for the rollout logging (episodes)
     :param tensorboard_log: the log location for TensorBoard (if None, no logging)
     :param policy_kwargs: additional arguments for the policy; the default optimizer is Adam (the paper's Section V
@@ -157,6 +165,8 @@ class LAPG(AggregatedPolicyGradient):
         setting: str = "auto",
         n_envs: int | None = None,
         n_episodes: int | None = None,
+        max_grad_norm: float = float("inf"),
+        ent_coef: float = 0.0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -179,6 +189,8 @@ class LAPG(AggregatedPolicyGradient):
             setting=setting,
             n_envs=n_envs,
             n_episodes=n_episodes,
+            max_grad_norm=max_grad_norm,
+            ent_coef=ent_coef,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             policy_kwargs=policy_kwargs,
