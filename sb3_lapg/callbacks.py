@@ -8,6 +8,10 @@
   steps, an LAPG/DistPG iteration is ``n_steps`` calls of ``num_envs`` sub-envs, and the policy changes only between
   iterations, so a firing inside a rollout would repeat the last one; a frequency of F environment steps becomes
   "after every ``max(1, round(F / (num_envs · n_steps)))`` iterations" (a frequency below one iteration warns once);
+- SB3's :class:`~stable_baselines3.common.callbacks.StopTrainingOnRewardThreshold` (re-exported), as the
+  ``callback_on_new_best`` of :class:`IterationEvalCallback`, stops training after a whole iteration;
+- plain SB3 ``CheckpointCallback``, ``EvalCallback`` and ``EveryNTimesteps`` that would act inside an iteration
+  warn once, by name (:class:`MidIterationWarning`, :func:`mid_iteration_problem`);
 - :class:`IterationCheckpoint`: the CLI's resumable checkpoint, saved atomically under one name at iteration
   boundaries; :class:`ProgressLine`: a progress line every few iterations.
 """
@@ -15,6 +19,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import os
 import sys
 import time
@@ -22,10 +27,16 @@ import warnings
 from typing import Any, TextIO
 
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CheckpointCallback,
+    EvalCallback,
+    StopTrainingOnRewardThreshold,
+)
 
+from sb3_lapg.common.alignment import MidIterationWarning, mid_iteration_problem
 from sb3_lapg.common.ledger import CSV_FIELDS
-from sb3_lapg.fileio import atomic_save
+from sb3_lapg.fileio import atomic_save, atomic_write
 
 
 class CommunicationCallback(BaseCallback):
@@ -36,15 +47,21 @@ class CommunicationCallback(BaseCallback):
     training resumes.
 
     :param csv_path: where to write the rows (None: write nothing; the ``comm/*`` scalars are logged anyway).
+    :param trigger_csv_path: also write the trigger's two sides, one row per iteration and learner
+        (:data:`TRIGGER_FIELDS`: ‖δ∇_m^k‖², the rule's threshold, whether m uploaded); ``sb3-lapg plot`` draws the
+        upload raster and the trigger from it. None: not written.
     :param verbose: verbosity level.
     """
 
-    def __init__(self, csv_path: str | None = None, verbose: int = 0) -> None:
+    def __init__(self, csv_path: str | None = None, verbose: int = 0, trigger_csv_path: str | None = None) -> None:
         super().__init__(verbose)
         self.csv_path = csv_path
+        self.trigger_csv_path = trigger_csv_path
         self._recorded = 0
         self._file: TextIO | None = None
         self._writer: Any = None
+        self._trigger_file: TextIO | None = None
+        self._trigger_writer: Any = None
 
     def _on_training_start(self) -> None:
         ledger = getattr(self.model, "communication", None)
@@ -61,6 +78,9 @@ class CommunicationCallback(BaseCallback):
             if new_file:
                 self._writer.writerow(CSV_FIELDS)
                 self._file.flush()
+        if self.trigger_csv_path is not None:
+            _drop_rows_after(self.trigger_csv_path, ledger.n_iterations)  # a resumed run redoes those iterations
+            self._trigger_file, self._trigger_writer = _open_csv(self.trigger_csv_path, TRIGGER_FIELDS)
 
     def _on_step(self) -> bool:
         return True
@@ -70,16 +90,55 @@ class CommunicationCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         self._write_new()
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        for file in (self._file, self._trigger_file):
+            if file is not None:
+                file.close()
+        self._file = self._trigger_file = None
 
     def _write_new(self) -> None:
         ledger = self.model.communication
         if self._writer is not None and ledger.n_iterations > self._recorded:
             self._writer.writerows(ledger.csv_rows(self._recorded))
             self._file.flush()
+        last = getattr(self.model, "last_uploads", None)
+        if self._trigger_writer is not None and last is not None and ledger.n_iterations > self._recorded:
+            k = ledger.n_iterations  # one update per rollout: the new iteration is the last one
+            self._trigger_writer.writerows(
+                (k, m, int(bool(last.uploaded[m])), f"{float(last.innovation_sq[m]):.10g}",
+                 f"{float(last.threshold[m]):.10g}") for m in range(len(last.uploaded)))
+            self._trigger_file.flush()
         self._recorded = ledger.n_iterations
+
+
+#: columns of :class:`CommunicationCallback`'s ``trigger_csv_path``: per iteration k and learner m, ‖δ∇_m^k‖² (the
+#: rule's left-hand side), its threshold (right-hand side; inf: the learner could not upload, nan: did not report)
+TRIGGER_FIELDS = ("iteration", "learner", "uploaded", "innovation_sq", "threshold")
+
+
+def _drop_rows_after(path: str, iteration: int) -> None:
+    """Keep the rows of ``path`` up to ``iteration`` (rewritten atomically; nothing if there is no file)."""
+    if not os.path.exists(path):
+        return
+    with open(path, newline="") as file:
+        rows = list(csv.reader(file))
+    kept = rows[:1] + [row for row in rows[1:] if row and row[0].isdigit() and int(row[0]) <= iteration]
+    if len(kept) < len(rows):
+        text = io.StringIO()
+        csv.writer(text).writerows(kept)
+        atomic_write(path, lambda out: out.write(text.getvalue().encode()))
+
+
+def _open_csv(path: str, fields: tuple[str, ...]) -> tuple[TextIO, Any]:
+    directory = os.path.dirname(path)
+    if directory:
+        os.makedirs(directory, exist_ok=True)
+    new_file = not os.path.exists(path) or os.path.getsize(path) == 0
+    file = open(path, "a", newline="")  # kept open for the run
+    writer = csv.writer(file)
+    if new_file:
+        writer.writerow(fields)
+        file.flush()
+    return file, writer
 
 
 class IterationFrequencyWarning(UserWarning):
@@ -146,24 +205,43 @@ class EveryIterations:
 
 class IterationEvalCallback(EveryIterations, EvalCallback):
     """:class:`~stable_baselines3.common.callbacks.EvalCallback` every ``round(every_steps / iteration)``
-    iterations (``every_steps``: RL Zoo's ``--eval-freq``)."""
+    iterations (``every_steps``: RL Zoo's ``--eval-freq``), after the iteration's update: it evaluates θ^{k+1} and
+    records it at the steps of k iterations, as SB3's ``EvalCallback`` with an ``eval_freq`` that is a multiple of
+    ``n_steps`` records θ^k there. SB3's arguments otherwise (``callback_on_new_best``, e.g.
+    :class:`~stable_baselines3.common.callbacks.StopTrainingOnRewardThreshold`, ``log_path``, ...).
+
+    :param eval_env: the evaluation env.
+    :param every_steps: environment steps between evaluations (rounded to whole iterations).
+    :param eval_freq: the same under SB3's name, used when ``every_steps`` is None.
+    :param kwargs: :class:`~stable_baselines3.common.callbacks.EvalCallback`'s other arguments.
+    """
 
     flag = "--eval-freq"
 
-    def __init__(self, eval_env: Any, every_steps: int, **kwargs: Any) -> None:
+    def __init__(self, eval_env: Any, every_steps: int | None = None, *, eval_freq: int = 10000,
+                 **kwargs: Any) -> None:
         super().__init__(eval_env, eval_freq=1, **kwargs)
-        self._setup_iterations(every_steps)
+        self._setup_iterations(eval_freq if every_steps is None else every_steps)
 
 
 class IterationCheckpointCallback(EveryIterations, CheckpointCallback):
     """:class:`~stable_baselines3.common.callbacks.CheckpointCallback` every ``round(every_steps / iteration)``
-    iterations (``every_steps``: RL Zoo's ``--save-freq``)."""
+    iterations (``every_steps``: RL Zoo's ``--save-freq``), after the iteration's update: ``<name_prefix>_<steps>
+    _steps.zip`` holds θ, the optimizer and the ledger after exactly the iterations its name counts (SB3's, with the
+    same name, holds θ and the ledger of one iteration less).
+
+    :param every_steps: environment steps between checkpoints (rounded to whole iterations).
+    :param save_path: the folder of the files.
+    :param save_freq: the same as ``every_steps`` under SB3's name, used when ``every_steps`` is None.
+    :param kwargs: :class:`~stable_baselines3.common.callbacks.CheckpointCallback`'s other arguments.
+    """
 
     flag = "--save-freq"
 
-    def __init__(self, every_steps: int, save_path: str, **kwargs: Any) -> None:
+    def __init__(self, every_steps: int | None = None, save_path: str = "./logs/", *, save_freq: int = 10000,
+                 **kwargs: Any) -> None:
         super().__init__(save_freq=1, save_path=save_path, **kwargs)
-        self._setup_iterations(every_steps)
+        self._setup_iterations(save_freq if every_steps is None else every_steps)
 
 
 class IterationCheckpoint(BaseCallback):
@@ -218,5 +296,6 @@ class ProgressLine(BaseCallback):
 
 
 __all__ = ["CommunicationCallback", "EveryIterations", "IterationCheckpoint", "IterationCheckpointCallback",
-           "IterationEvalCallback", "IterationFrequencyWarning", "ProgressLine", "iteration_size", "iterations_between",
-           "warn_below_iteration"]
+           "IterationEvalCallback", "IterationFrequencyWarning", "MidIterationWarning", "ProgressLine",
+           "StopTrainingOnRewardThreshold", "TRIGGER_FIELDS", "iteration_size", "iterations_between",
+           "mid_iteration_problem", "warn_below_iteration"]

@@ -28,6 +28,8 @@ from stable_baselines3.common.utils import update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_lapg.common import gradients
+from sb3_lapg.common.agent_dict import AgentDictPredict
+from sb3_lapg.common.alignment import warn_mid_iteration
 from sb3_lapg.common.batch import LearnerBatch
 from sb3_lapg.common.critics import LocalCritics, critic_inputs, fit_on_rollout, resolve_critic_kwargs
 from sb3_lapg.common.env_info import BASELINES, baseline_kind, episode_horizon, pettingzoo_conversion
@@ -36,13 +38,22 @@ from sb3_lapg.common.estimators import ESTIMATORS, Estimator
 from sb3_lapg.common.layout import SETTINGS, LearnerLayout, resolve_layout
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.legacy import upgrade
+from sb3_lapg.common.logging_steps import DeferredDump, check_on_policy_arguments
 from sb3_lapg.common.model_state import ModelState, rule_hyperparameter
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
 from sb3_lapg.common.rollouts import EpisodeRollouts
-from sb3_lapg.common.rounds import AppliedUploads, LearnerStepResult, Uploads, log_entropy, log_round, optimizer_step
+from sb3_lapg.common.rounds import (
+    AppliedUploads,
+    LearnerStepResult,
+    Uploads,
+    clip_direction,
+    log_entropy,
+    log_round,
+    optimizer_step,
+)
 from sb3_lapg.common.rules import CommunicationRule, Decision
 from sb3_lapg.common.train_mode import check_train_mode_layers, update_running_statistics
 from sb3_lapg.common.user_warnings import find_user_stacklevel
@@ -54,7 +65,7 @@ SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
 DEFAULT_N_ENVS = 5
 
 
-class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
+class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, ModelState, OnPolicyAlgorithm):
     """Base class of :class:`~sb3_lapg.DistPG` and :class:`~sb3_lapg.LAPG`: an SB3 on-policy algorithm that steps
     along an aggregate of M learners' policy gradients. Subclasses choose the communication rule
     (:attr:`rule_class`, built by :meth:`make_rule`). See :class:`~sb3_lapg.LAPG` for the arguments and their paper
@@ -82,6 +93,8 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         setting: str = "auto",
         n_envs: int | None = None,
         n_episodes: int | None = None,
+        max_grad_norm: float = float("inf"),
+        ent_coef: float = 0.0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -104,6 +117,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         check_choice("setting", setting, SETTINGS)
         if n_episodes is not None:
             check_int("n_episodes", n_episodes, minimum=1, maximum=n_steps)
+        check_on_policy_arguments(max_grad_norm, ent_coef)
         if n_envs is not None:
             check_int("n_envs", n_envs, minimum=1, maximum=MAX_LEARNERS)
         if isinstance(env, str):
@@ -123,7 +137,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
             gae_lambda=1.0,  # unused: no critic
             ent_coef=0.0,
             vf_coef=0.0,
-            max_grad_norm=float("inf"),
+            max_grad_norm=float(max_grad_norm),
             use_sde=False,
             sde_sample_freq=-1,
             stats_window_size=stats_window_size,
@@ -153,6 +167,9 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         self.learner_local_states: th.Tensor = th.empty(0, dtype=th.float64)
         self.layout: LearnerLayout | None = None
         self.communication: CommunicationLedger | None = None
+        #: what the controller received at the last iteration (:class:`Uploads`: the rule's ‖δ∇_m‖² and threshold
+        #: per learner); None before the first
+        self.last_uploads: Uploads | None = None
         self.rule: CommunicationRule | None = None
         self._lagged_gradients: th.Tensor | None = None
         self._anchor_parameters: th.Tensor | None = None
@@ -181,6 +198,10 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         if getattr(self, "algorithm", type(self).__name__) != type(self).__name__:
             raise ValueError(f"this file holds a {self.algorithm} model; load it with {self.algorithm}.load, not "
                              f"{type(self).__name__}.load (their communication rules differ)")
+        uses_joint_policy = isinstance(self.policy_class, type) and issubclass(self.policy_class, MultiAgentPolicy)
+        if self.setting == "auto" and not uses_joint_policy:
+            # a single-agent policy on an agent-grouped VecEnv: every agent is a learner sharing θ (parallel RL)
+            self.setting = "parallel"
         if self.env is not None:
             layout = resolve_layout(self.setting, self.env)
             if self.layout is None:
@@ -188,7 +209,6 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
             elif layout.n_learners == self.layout.n_learners:
                 self.layout = layout  # the same learners (e.g. another number of world copies)
             # else: loaded onto an env with other learners, for prediction; learn() refuses it
-        uses_joint_policy = isinstance(self.policy_class, type) and issubclass(self.policy_class, MultiAgentPolicy)
         if uses_joint_policy != (self.layout.setting == "multi_agent"):
             raise ValueError(
                 "policy='MultiAgentPolicy' and the multi-agent setting go together: use it with an agent-grouped "
@@ -245,12 +265,14 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
                 )
             if self.rollout_buffer.n_envs != self.env.num_envs:
                 self._setup_model_buffers()
+        warn_mid_iteration(self, callback)
         super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
                       tb_log_name=tb_log_name or type(self).__name__, reset_num_timesteps=reset_num_timesteps,
                       progress_bar=progress_bar)
-        if self.logger.name_to_value:  # the last iteration's train/* and comm/* values
+        if self.logger.name_to_value:  # values recorded after the last dump (e.g. by a callback)
             self.logger.dump(self.num_timesteps)
         return self
+
 
     def _setup_model_buffers(self) -> None:
         self.rollout_buffer = self.rollout_buffer_class(
@@ -284,6 +306,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         except NonFiniteError:  # nothing was applied: the learners' local state stays as it was, too
             self.rule.restore(local_state)
             raise
+        self._dump_pending_logs()  # iteration k's values at iteration k's step, as in communication.csv
 
     @property
     def iteration(self) -> int:
@@ -292,9 +315,16 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
 
     def set_round_learning_rate(self, progress_remaining: float) -> float:
         """α^k = ``lr_schedule(progress_remaining)``, set on the optimizer and returned (refused if not finite)."""
+        # SB3's progress_remaining passes below 0 at the last iteration when the budget is not a whole number of
+        # iterations (1 − num_timesteps / total); schedules are evaluated on [0, 1], as SB3's LinearSchedule clamps
+        progress_remaining = min(1.0, max(0.0, float(progress_remaining)))
         alpha = float(self.lr_schedule(progress_remaining))
-        if not np.isfinite(alpha) or alpha < 0:
+        if not np.isfinite(alpha):
             raise NonFiniteError("learning rate", self.iteration, detail=f"the schedule gave {alpha!r}")
+        if alpha < 0:
+            raise ValueError(f"learning_rate: the schedule gave {alpha!r} at progress_remaining "
+                             f"{progress_remaining:.4g} (iteration {self.iteration}); a learning rate must be >= 0 "
+                             "over the whole of [0, 1]")
         self.policy.set_training_mode(True)
         update_learning_rate(self.policy.optimizer, alpha)
         return alpha
@@ -411,16 +441,19 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         lagged[mask] = lagged[mask] + innovations[mask]
         aggregate = lagged.sum(dim=0)  # ∇̂^k = Σ_m ∇̂_m(θ̂_m^k)
         theta = self.parameter_vector()
+        # max_grad_norm rescales the step direction only: the lagged gradients and the innovations stay unclipped
+        direction = clip_direction(aggregate, self.max_grad_norm)
         # raises, restoring θ and the optimizer, if the step is not finite
-        step_sq_norm = optimizer_step(self.policy, aggregate, k)
+        step_sq_norm = optimizer_step(self.policy, direction, k)
         self._lagged_gradients = lagged
         # θ̂_m = θ^k for the learners in M^k: the controller knows it without being told
         self._anchor_parameters[mask] = theta.to(self._anchor_parameters.dtype)
-        self.rule.observe_round(uploaded, step_sq_norm, float(learning_rate**2 * (aggregate.double() ** 2).sum()))
+        self.rule.observe_round(uploaded, step_sq_norm, float(learning_rate**2 * (direction.double() ** 2).sum()))
         self._n_updates += 1
         self.communication.record(uploaded, self.num_timesteps, uploads.mean_return)
         log_round(self.logger, self.communication, uploads, learning_rate, float(aggregate.norm()), self._n_updates,
                   self.rule.per_episode_gradients)
+        self.last_uploads = uploads  # the trigger's two sides of iteration k, for callbacks (not saved)
         return AppliedUploads(k, uploaded, step_sq_norm, float(aggregate.norm()))
 
 
