@@ -97,6 +97,8 @@ HYPERPARAM_TYPES: dict[str, str] = {
     "setting": "str", "stats_window_size": "int", "D": "int", "xi": "real_or_none", "sigma2": "real_or_batch",
     "sigma2_coef": "real", "critic_kwargs": "critic", "n_episodes": "int", "movement": "str",
     "max_staleness": "int_or_none", "innovation": "str", "is_clip": "real_or_none", "upload": "str",
+    "trigger": "str", "upload_budget": "real_or_none", "xi_max": "real_or_none", "upload_codec": "str",
+    "codec_rounding": "str", "error_feedback": "bool",
 }
 _CAPS = {"n_steps": MAX_N_STEPS, "D": MAX_HISTORY, "stats_window_size": MAX_HISTORY, "n_episodes": MAX_N_STEPS}
 

@@ -14,13 +14,15 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_lapg
 from sb3_lapg import LAPG, DistPG
-from sb3_lapg.common.rules import LAPGCondition
+from sb3_lapg.common.adaptive_rule import AdaptiveLAPG
+from sb3_lapg.common.rules import CODEC_HYPERPARAMETERS, LAPGCondition
 
 N_STEPS, M = 40, 3
 #: a value other than the default for every hyper-parameter, each valid with the others' defaults (is_clip needs the
 #: same-sample test, which is the default)
 NEW_VALUES = {"D": 4, "xi": 0.37, "sigma2": "batch", "sigma2_coef": 2.5, "movement": "step", "max_staleness": 3,
-              "innovation": "stale", "is_clip": 4.0, "upload": "fresh"}
+              "innovation": "stale", "is_clip": 4.0, "upload": "fresh", "upload_codec": "int8",
+              "codec_rounding": "deterministic", "error_feedback": False}
 
 
 def env(seed: int = 0):
@@ -132,9 +134,10 @@ def test_an_invalid_value_is_refused_by_name_every_way(name: str, value, message
 
 def test_distpg_has_none_of_lapgs_hyperparameters(tmp_path) -> None:
     model = DistPG("MlpPolicy", env(), n_steps=N_STEPS).learn(N_STEPS * M * 2)
-    for name in LAPGCondition.HYPERPARAMETERS:
+    for name in set(LAPGCondition.HYPERPARAMETERS) - set(CODEC_HYPERPARAMETERS):  # the codec's are both algorithms'
         assert not hasattr(model, name), name
-    assert model.rule.hyperparameters() == {} and model.rule.window is None
+    assert model.rule.hyperparameters() == {"upload_codec": "none", "codec_rounding": "stochastic",
+                                            "error_feedback": True} and model.rule.window is None
     model.save(tmp_path / "d")
     loaded = DistPG.load(tmp_path / "d")
     assert th.equal(loaded.lagged_gradients, model.lagged_gradients)
@@ -181,4 +184,6 @@ def test_the_config_table_is_the_constructors_signature() -> None:
     assert lapg == set(HYPERPARAM_TYPES)
     assert set(LAPGCondition.HYPERPARAMETERS) <= lapg
     distpg = set(inspect.signature(DistPG.__init__).parameters) - not_config
-    assert distpg == lapg - set(LAPGCondition.HYPERPARAMETERS)
+    lazy_only = (set(LAPGCondition.HYPERPARAMETERS) - set(CODEC_HYPERPARAMETERS)) | {"trigger",
+                                                                                    *AdaptiveLAPG.HYPERPARAMETERS}
+    assert distpg == lapg - lazy_only | set(CODEC_HYPERPARAMETERS)

@@ -416,9 +416,11 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         self._lagged_gradients = lagged
         # θ̂_m = θ^k for the learners in M^k: the controller knows it without being told
         self._anchor_parameters[mask] = theta.to(self._anchor_parameters.dtype)
+        self.rule.observe_reports(uploads.innovation_sq, uploads.threshold)
         self.rule.observe_round(uploaded, step_sq_norm, float(learning_rate**2 * (aggregate.double() ** 2).sum()))
         self._n_updates += 1
-        self.communication.record(uploaded, self.num_timesteps, uploads.mean_return)
+        self.communication.record(uploaded, self.num_timesteps, uploads.mean_return,
+                                  upload_nbytes=self.rule.upload_nbytes(self.n_params))
         log_round(self.logger, self.communication, uploads, learning_rate, float(aggregate.norm()), self._n_updates,
                   self.rule.per_episode_gradients)
         return AppliedUploads(k, uploaded, step_sq_norm, float(aggregate.norm()))

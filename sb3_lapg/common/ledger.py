@@ -36,11 +36,17 @@ class CommunicationLedger:
         self._silent = 0
         self._staleness = np.zeros(n_learners, dtype=np.int64)  # iterations since each learner's last upload
 
-    def record(self, uploaded: np.ndarray, timesteps: int, mean_return: float = float("nan")) -> None:
-        """Append one iteration: ``uploaded`` is the boolean mask ``(M,)`` of learners that uploaded."""
+    def record(self, uploaded: np.ndarray, timesteps: int, mean_return: float = float("nan"),
+               upload_nbytes: int | None = None) -> None:
+        """Append one iteration: ``uploaded`` is the boolean mask ``(M,)`` of learners that uploaded, each upload
+        ``upload_nbytes`` bytes as encoded (default: float32, 4 bytes per parameter)."""
         uploaded = np.asarray(uploaded, dtype=bool)
         if uploaded.shape != (self.n_learners,):
             raise ValueError(f"uploaded has shape {uploaded.shape}, expected ({self.n_learners},)")
+        nbytes = FLOAT32_BYTES * self.n_params if upload_nbytes is None else int(upload_nbytes)
+        # the running byte count (a ledger of an earlier release counted float32 uploads only)
+        self._bytes = self.bytes_uploaded + int(uploaded.sum()) * nbytes
+        self._upload_nbytes = nbytes
         self._uploads.append(uploaded.copy())
         self.timesteps.append(int(timesteps))
         self.mean_returns.append(float(mean_return))
@@ -83,11 +89,13 @@ class CommunicationLedger:
 
     @property
     def bytes_per_upload(self) -> int:
-        return FLOAT32_BYTES * self.n_params
+        """Bytes of one upload as the last iteration encoded it (float32: 4 per parameter)."""
+        return int(self.__dict__.get("_upload_nbytes", FLOAT32_BYTES * self.n_params))
 
     @property
     def bytes_uploaded(self) -> int:
-        return self.total_uploads * self.bytes_per_upload
+        """Bytes of every upload so far, as encoded (the learners' uplink payloads; reports not included)."""
+        return int(self.__dict__.get("_bytes", self.total_uploads * FLOAT32_BYTES * self.n_params))
 
     @property
     def broadcasts(self) -> int:

@@ -125,6 +125,17 @@ class ModelState:
         window = self.rule.window if self.rule is not None else None
         return window.count if window is not None else th.zeros(0, dtype=th.float64)
 
+    # the learners' quantisation residuals and rounding counts (an upload_codec other than "none")
+    @property
+    def _codec_residual(self) -> th.Tensor:
+        state = self.rule.codec_state if self.rule is not None else None
+        return state.residual if state is not None else th.zeros(0, dtype=th.float64)
+
+    @property
+    def _codec_encoded(self) -> th.Tensor:
+        state = self.rule.codec_state if self.rule is not None else None
+        return state.encoded if state is not None else th.zeros(0, dtype=th.float64)
+
     @property
     def learner_critic_states(self) -> th.Tensor:
         """The former name of :attr:`learner_local_states` (what checkpoints written before the windows hold)."""
@@ -141,6 +152,8 @@ class ModelState:
         variables = [*variables, "_lagged_gradients", "_anchor_parameters"]
         if self.rule.window is not None:
             variables += ["_window_sum", "_window_count"]
+        if self.rule.codec_state is not None:
+            variables += ["_codec_residual", "_codec_encoded"]
         if self.learner_local_states.numel() > 0:
             variables.append("learner_local_states")
         return state_dicts, variables

@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch as th
 
+from sb3_lapg.common.codecs import CodecState, UploadCodec, check_codec_options
 from sb3_lapg.limits import MAX_HISTORY
 from sb3_lapg.validation import check_choice, check_int, check_real, short
 
@@ -41,6 +42,8 @@ INNOVATIONS = ("stale", "same_sample")
 UPLOADS = ("fresh", "window_mean")
 #: the largest window count a learner's local state may hold (a float64 counts integers exactly up to 2**53)
 MAX_WINDOW_COUNT = 2.0**53
+#: the hyper-parameters of an encoded upload (:mod:`sb3_lapg.common.codecs`), shared by every rule that lists them
+CODEC_HYPERPARAMETERS = ("upload_codec", "codec_rounding", "error_feedback")
 
 
 @dataclass
@@ -51,12 +54,14 @@ class Decision:
     :param innovation_sq: ``(K,)`` ‖δ∇_m^k‖² = ‖∇̂_m(θ^k) − ∇̂_m(θ̂_m^{k−1})‖².
     :param threshold: ``(K,)`` the right-hand side of the rule's test (``-inf``: always uploads).
     :param forced: ``(K,)`` bool, uploads forced by the rule's bound on staleness although the test failed.
+    :param payload: ``(K, nbytes)`` uint8, each row's encoded upload (``None``: float32, the innovation's own bytes).
     """
 
     uploaded: np.ndarray
     innovation_sq: np.ndarray
     threshold: np.ndarray
     forced: np.ndarray | None = None
+    payload: th.Tensor | None = None
 
 
 def innovation_sq(tested: th.Tensor, compared: th.Tensor) -> np.ndarray:
@@ -139,18 +144,25 @@ class CommunicationRule(ABC):
     HYPERPARAMETERS: ClassVar[tuple[str, ...]] = ()
     #: the truncation c of the importance weights of the anchor gradient (``None``: none)
     is_clip: float | None = None
+    #: how uploads are encoded (:mod:`sb3_lapg.common.codecs`): the defaults of a rule that does not list
+    #: :data:`CODEC_HYPERPARAMETERS` (and of a rule pickled before they existed)
+    upload_codec: str = "none"
+    codec_rounding: str = "stochastic"
+    error_feedback: bool = True
 
     def __init__(self, n_learners: int) -> None:
         self.n_learners = check_int("n_learners", n_learners, minimum=1)
         self.window: UploadWindow | None = None
+        self.codec_state: CodecState | None = None
 
     def __getstate__(self) -> dict[str, Any]:
-        # the windows travel as tensors in the model's pytorch_variables.pth, never in the pickled rule
-        return {k: v for k, v in self.__dict__.items() if k not in ("window", "_attached")}
+        # the windows and residuals travel as tensors in the model's pytorch_variables.pth, never in the pickled rule
+        return {k: v for k, v in self.__dict__.items() if k not in ("window", "codec_state", "_attached")}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self.window = None
+        self.codec_state = None
 
     # ------------------------------------------------------------------------------------- hyper-parameters
     def hyperparameters(self) -> dict[str, Any]:
@@ -177,7 +189,7 @@ class CommunicationRule(ABC):
     @classmethod
     def validate(cls, values: dict[str, Any]) -> dict[str, Any]:
         """Hyper-parameters checked and normalised (``ValueError`` naming the first bad one)."""
-        return dict(values)
+        return validate_codec(dict(values))
 
     def _refuse_changes_after_training(self, changed: dict[str, Any]) -> None:
         """Raise ``ValueError`` for a change that a trained rule cannot take (any, by default: none)."""
@@ -212,6 +224,16 @@ class CommunicationRule(ABC):
         :class:`UploadWindow`)."""
         self._attached = (int(n_params), int(rows), device)
         self.window = UploadWindow(rows, n_params, device, fill) if self.keeps_window else None
+        self.codec_state = None if self.codec.exact else CodecState(rows, n_params, device, fill)
+
+    @property
+    def codec(self) -> UploadCodec:
+        """How uploads are encoded (``upload_codec``, ``codec_rounding``)."""
+        return UploadCodec(self.upload_codec, self.codec_rounding)
+
+    def upload_nbytes(self, n_params: int) -> int:
+        """Bytes of one learner's upload of ``n_params`` entries, as encoded."""
+        return self.codec.nbytes(n_params)
 
     @property
     def keeps_window(self) -> bool:
@@ -242,17 +264,42 @@ class CommunicationRule(ABC):
         :return: the decision and ``(K, P)`` δ∇_m^k (rows of silent learners are not sent).
         """
         candidate = self.candidate(fresh)
+        if self.codec_state is not None:
+            return self._encoded_decision(fresh, reference, candidate, lagged, learning_rate, sigma2,
+                                          first_iteration, learners)
         tested, compared = (fresh, reference) if reference is not None else (candidate, lagged)
         decision = self.decide(tested, compared, learning_rate, sigma2, first_iteration, learners)
         if self.window is not None:
             self.window.clear(decision.uploaded)
         return decision, candidate - lagged.to(candidate.device, candidate.dtype)
 
+    def _encoded_decision(self, fresh: th.Tensor, reference: th.Tensor | None, candidate: th.Tensor,
+                          lagged: th.Tensor, learning_rate: float, sigma2: np.ndarray, first_iteration: bool,
+                          learners: np.ndarray | list[int] | None) -> tuple[Decision, th.Tensor]:
+        """:meth:`learner_decision` with an encoded upload: every row's innovation is encoded (with the error
+        feedback of :class:`~sb3_lapg.common.codecs.CodecState`), the test is on the decoded innovation p̂, the one
+        the controller would receive (the same-sample test is on its own two gradients, as without a codec), and
+        p̂ is what is returned: the controller's copy and the learner's stay bit-identical."""
+        rows = np.arange(self.n_learners) if learners is None else np.asarray(learners)
+        innovation = candidate - lagged.to(candidate.device, candidate.dtype)
+        _, payload, sent = self.codec_state.encode(self.codec, innovation, rows, self.error_feedback)
+        tested, compared = (fresh, reference) if reference is not None else (sent, th.zeros_like(sent))
+        decision = self.decide(tested, compared, learning_rate, sigma2, first_iteration, learners)
+        decision.payload = payload
+        self.codec_state.commit(decision.uploaded, innovation, sent)
+        if self.window is not None:
+            self.window.clear(decision.uploaded)
+        return decision, sent
+
     def snapshot(self) -> Any:
         """The learners' local state, to :meth:`restore` when an iteration is undone (a non-finite step)."""
-        return None if self.window is None else self.window.snapshot()
+        window = None if self.window is None else self.window.snapshot()
+        return window if self.codec_state is None else (window, self.codec_state.snapshot())
 
     def restore(self, snapshot: Any) -> None:
+        if self.codec_state is not None and snapshot is not None:
+            snapshot, codec = snapshot
+            self.codec_state.restore(codec)
         if self.window is not None and snapshot is not None:
             self.window.restore(snapshot)
 
@@ -294,6 +341,11 @@ class CommunicationRule(ABC):
         return np.zeros(len(learners), dtype=bool)
 
     # ------------------------------------------------------------------------------------ the controller's side
+    def observe_reports(self, innovation_sq: np.ndarray, threshold: np.ndarray) -> None:
+        """Record the learners' reports of an iteration, before :meth:`observe_round` (``(M,)`` each, NaN where a
+        learner did not report); rules that adapt to them override this."""
+        return None
+
     def observe_round(self, uploaded: np.ndarray, step_sq_norm: float, direction_sq_norm: float) -> None:
         """Record an iteration's outcome at the controller (rules with memory override this).
 
@@ -347,26 +399,43 @@ class CommunicationRule(ABC):
     # ------------------------------------------------------------------------------ the learners' local state
     @property
     def local_state_size(self) -> int:
-        """Length of one learner's :meth:`local_state` (its window: P + 1; 0 without one)."""
-        return 0 if self.window is None else self.window.sum.shape[1] + 1
+        """Length of one learner's :meth:`local_state` (its window: P + 1, then its codec state: P + 1; 0 without
+        either)."""
+        window = 0 if self.window is None else self.window.sum.shape[1] + 1
+        return window + (0 if self.codec_state is None else self.codec_state.residual.shape[1] + 1)
 
     def local_state(self, row: int) -> th.Tensor:
         """Learner ``row``'s local state, float64 on the CPU (a copy)."""
-        return th.zeros(0, dtype=th.float64) if self.window is None else self.window.vector(row)
+        parts = [th.zeros(0, dtype=th.float64) if self.window is None else self.window.vector(row)]
+        if self.codec_state is not None:
+            parts.append(self.codec_state.vector(row))
+        return th.cat(parts)
+
+    def _split_local_state(self, vector: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        cut = 0 if self.window is None else self.window.sum.shape[1] + 1
+        return vector[:cut], vector[cut:]
 
     def check_local_state(self, vector: th.Tensor) -> None:
         """Raise ``ValueError`` unless the (finite, correctly sized) ``vector`` can be one learner's local state."""
+        window, codec = self._split_local_state(vector)
         if self.window is not None:
-            UploadWindow.check_vector(vector)
+            UploadWindow.check_vector(window)
+        if self.codec_state is not None:
+            CodecState.check_vector(codec)
 
     def load_local_state(self, vector: th.Tensor, row: int) -> None:
+        window, codec = self._split_local_state(vector)
         if self.window is not None:
-            self.window.load_vector(vector, row)
+            self.window.load_vector(window, row)
+        if self.codec_state is not None:
+            self.codec_state.load_vector(codec, row)
 
     def check_loaded(self, where: str) -> None:
         """After a trained model's file was read: ``ValueError`` naming ``where`` if local state is missing."""
         if self.window is not None:
             self.window.check_loaded(where)
+        if self.codec_state is not None:
+            self.codec_state.check_loaded(where)
 
     def load_memory_from(self, saved: CommunicationRule) -> None:
         """Take over the broadcast state of ``saved`` (the same rule as read from a file, maybe from an older
@@ -375,7 +444,24 @@ class CommunicationRule(ABC):
 
 
 class AlwaysUpload(CommunicationRule):
-    """Plain distributed PG (Algorithm 1): every learner uploads at every iteration."""
+    """Plain distributed PG (Algorithm 1): every learner uploads at every iteration, encoded by ``upload_codec``
+    (with its error feedback, :mod:`sb3_lapg.common.codecs`)."""
+
+    HYPERPARAMETERS = CODEC_HYPERPARAMETERS
+
+    def __init__(self, n_learners: int, upload_codec: str = "none", codec_rounding: str = "stochastic",
+                 error_feedback: bool = True) -> None:
+        super().__init__(n_learners)
+        values = self.validate(dict(upload_codec=upload_codec, codec_rounding=codec_rounding,
+                                    error_feedback=error_feedback))
+        for name, value in values.items():
+            setattr(self, name, value)
+
+    def _refuse_changes_after_training(self, changed: dict[str, Any]) -> None:
+        refuse_codec_changes(self, changed)
+
+    def _configured(self) -> None:
+        reattach(self)
 
     def threshold(self, learning_rate: float, sigma2: np.ndarray) -> np.ndarray:
         return np.full(np.shape(sigma2), -np.inf)
@@ -404,15 +490,17 @@ class LAPGCondition(CommunicationRule):
     """
 
     HYPERPARAMETERS = ("D", "xi", "sigma2", "sigma2_coef", "movement", "max_staleness", "innovation", "is_clip",
-                       "upload")
+                       "upload", *CODEC_HYPERPARAMETERS)
 
     def __init__(self, n_learners: int, D: int, xi: float | None, sigma2_coef: float, movement: str = "step",
                  max_staleness: int | None = None, sigma2: float | str = 0.0, innovation: str = "stale",
-                 is_clip: float | None = None, upload: str = "fresh") -> None:
+                 is_clip: float | None = None, upload: str = "fresh", upload_codec: str = "none",
+                 codec_rounding: str = "stochastic", error_feedback: bool = True) -> None:
         super().__init__(n_learners)
         values = self.validate(dict(D=D, xi=xi, sigma2=sigma2, sigma2_coef=sigma2_coef, movement=movement,
                                     max_staleness=max_staleness, innovation=innovation, is_clip=is_clip,
-                                    upload=upload))
+                                    upload=upload, upload_codec=upload_codec, codec_rounding=codec_rounding,
+                                    error_feedback=error_feedback))
         for name, value in values.items():
             setattr(self, name, value)
         # the movement term's D recent entries, newest first; zeros before the first update (θ^{1−d} := θ^1)
@@ -433,7 +521,7 @@ class LAPGCondition(CommunicationRule):
         out["max_staleness"] = None if staleness is None else check_int("max_staleness", staleness, 1)
         out["innovation"], out["is_clip"] = check_innovation(values["innovation"], values["is_clip"])
         out["upload"] = check_choice("upload", values["upload"], UPLOADS)
-        return out
+        return validate_codec(out)
 
     def _refuse_changes_after_training(self, changed: dict[str, Any]) -> None:
         for name, why in (("D", f"the movement history holds D={self.D} entries"),
@@ -441,13 +529,12 @@ class LAPGCondition(CommunicationRule):
             if name in changed:
                 raise ValueError(f"{name}={short(changed[name])} cannot be set on a trained model: {why}; keep "
                                  f"{name}={getattr(self, name)!r} (or start a new model)")
+        refuse_codec_changes(self, changed)
 
     def _configured(self) -> None:
         if len(self.step_history) != self.D:  # before training only: the history is all zeros
             self.step_history = np.zeros(self.D, dtype=np.float64)
-        attached = getattr(self, "_attached", None)
-        if attached is not None and self.keeps_window != (self.window is not None):
-            self.attach(*attached)
+        reattach(self)
 
     @property
     def per_episode_gradients(self) -> bool:
@@ -499,6 +586,33 @@ class LAPGCondition(CommunicationRule):
         self.load_state_dict({"step_history": history,
                               "staleness": np.asarray(getattr(saved, "staleness", self.staleness), np.float64)})
         self.staleness = np.asarray(getattr(saved, "staleness", self.staleness), dtype=np.float64).copy()
+
+
+def validate_codec(values: dict[str, Any]) -> dict[str, Any]:
+    """``values`` with its codec hyper-parameters (those present) checked."""
+    if any(name in values for name in CODEC_HYPERPARAMETERS):
+        defaults = {"upload_codec": "none", "codec_rounding": "stochastic", "error_feedback": True}
+        merged = {name: values.get(name, default) for name, default in defaults.items()}
+        checked = dict(zip(CODEC_HYPERPARAMETERS, check_codec_options(*merged.values()), strict=True))
+        values.update({name: checked[name] for name in CODEC_HYPERPARAMETERS if name in values})
+    return values
+
+
+def refuse_codec_changes(rule: CommunicationRule, changed: dict[str, Any]) -> None:
+    """``ValueError`` for a codec change a trained rule cannot take (its learners' residuals were kept for it)."""
+    for name in ("upload_codec", "error_feedback"):
+        if name in changed:
+            raise ValueError(f"{name}={short(changed[name])} cannot be set on a trained model: the learners' "
+                             f"quantisation residuals were kept for {name}={getattr(rule, name)!r}; keep it (or start "
+                             "a new model)")
+
+
+def reattach(rule: CommunicationRule) -> None:
+    """After the hyper-parameters changed (before training): make the local state the new values need."""
+    attached = getattr(rule, "_attached", None)
+    if attached is not None and (rule.keeps_window != (rule.window is not None)
+                                 or rule.codec.exact != (rule.codec_state is None)):
+        rule.attach(*attached)
 
 
 def check_sigma2(sigma2: Any) -> float | str:

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from sb3_lapg.common.base_class import AggregatedPolicyGradient
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+
+from sb3_lapg.common.base_class import AggregatedPolicyGradient, rule_hyperparameter
+from sb3_lapg.common.estimators import Estimator
 from sb3_lapg.common.rules import AlwaysUpload
 
 
@@ -31,6 +38,10 @@ class DistPG(AggregatedPolicyGradient):
     :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
     :param baseline: ``False``, ``True``/``"leave_one_out"`` or ``"critic"`` (see :class:`~sb3_lapg.LAPG`)
     :param critic_kwargs: the local critics' settings (see :class:`~sb3_lapg.LAPG`)
+    :param upload_codec: how an upload is encoded: ``"none"`` (default, float32), ``"fp16"``, ``"int8"`` or
+        ``"int4"`` (see :class:`~sb3_lapg.LAPG`)
+    :param codec_rounding: ``"stochastic"`` (default) or ``"deterministic"`` (see :class:`~sb3_lapg.LAPG`)
+    :param error_feedback: whether each upload carries the earlier quantisation errors (default ``True``)
     :param setting: ``"auto"``, ``"parallel"`` or ``"multi_agent"`` (see :class:`~sb3_lapg.LAPG`)
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
     :param n_episodes: collect exactly N whole episodes per sub-env per iteration (see :class:`~sb3_lapg.LAPG`)
@@ -45,3 +56,39 @@ class DistPG(AggregatedPolicyGradient):
     """
 
     rule_class = AlwaysUpload
+    upload_codec = rule_hyperparameter("upload_codec", "How uploads are encoded: none, fp16, int8 or int4.")
+    codec_rounding = rule_hyperparameter("codec_rounding", "``\"stochastic\"`` or ``\"deterministic\"``.")
+    error_feedback = rule_hyperparameter("error_feedback", "Whether each upload carries the earlier quantisation "
+                                         "errors.")
+
+    def __init__(
+        self,
+        policy: str | type[BasePolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 3e-3,
+        n_steps: int = 500,
+        gamma: float = 0.99,
+        estimator: Estimator = "gpomdp",
+        baseline: bool | str = "critic",
+        critic_kwargs: dict[str, Any] | None = None,
+        upload_codec: str = "none",
+        codec_rounding: str = "stochastic",
+        error_feedback: bool = True,
+        setting: str = "auto",
+        n_envs: int | None = None,
+        n_episodes: int | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self._rule_kwargs = dict(upload_codec=upload_codec, codec_rounding=codec_rounding,
+                                 error_feedback=error_feedback)
+        super().__init__(policy, env, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, estimator=estimator,
+                         baseline=baseline, critic_kwargs=critic_kwargs, setting=setting, n_envs=n_envs,
+                         n_episodes=n_episodes, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
+                         policy_kwargs=policy_kwargs, verbose=verbose, seed=seed, device=device,
+                         _init_setup_model=_init_setup_model)

@@ -8,9 +8,10 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from sb3_lapg.common.adaptive_rule import ADAPTIVE_HYPERPARAMETERS, trigger_rule
 from sb3_lapg.common.base_class import AggregatedPolicyGradient, rule_hyperparameter
 from sb3_lapg.common.estimators import Estimator
-from sb3_lapg.common.rules import LAPGCondition
+from sb3_lapg.common.rules import CommunicationRule
 
 
 class LAPG(AggregatedPolicyGradient):
@@ -104,6 +105,23 @@ class LAPG(AggregatedPolicyGradient):
         upload itself, ‖ḡ_m − ∇̂_m(θ̂_m)‖² (whose noise shrinks as the window grows: combine it with
         ``max_staleness``); with ``"same_sample"`` the test is unchanged. Messages and their sizes are those of
         ``"fresh"``
+    :param trigger: the rule kind. ``"fixed"`` (default): the LAPG condition above with a fixed ξ
+        (:class:`~sb3_lapg.common.rules.LAPGCondition`; the paper's rule with ``innovation="stale"``,
+        ``upload="fresh"``, ``movement="step"``). ``"adaptive"`` (not in the paper): the same condition with ξ^k set
+        online by the controller so that the uploads spend a budget ``upload_budget`` of plain PG's, the learners with
+        the largest innovation relative to the movement term first, and staleness bounded by ``max_staleness``
+        (default 4M) (:class:`~sb3_lapg.common.adaptive_rule.AdaptiveLAPG`; derivation in ``docs/algorithms.md``)
+    :param upload_budget: with ``trigger="adaptive"``: ρ, the fraction of plain PG's uploads the learners may make
+        after iteration 1, in (0, 1] (``None``: 1/(2M))
+    :param xi_max: with ``trigger="adaptive"``: a cap on ξ^k (``None``: none; ≤ 1/(3D) keeps Theorem 1's condition)
+    :param upload_codec: how an upload is encoded (:mod:`sb3_lapg.common.codecs`): ``"none"`` (default: float32,
+        4P bytes, the paper's), ``"fp16"`` (4 + 2P bytes), ``"int8"`` (4 + P) or ``"int4"`` (4 + ⌈P/2⌉), each
+        with a per-upload scale. The test is on the decoded innovation, the one the controller receives (with
+        ``innovation="same_sample"`` the test stays on the same-sample difference). Not in the paper (LAQ's)
+    :param codec_rounding: ``"stochastic"`` (default: unbiased) or ``"deterministic"`` (to nearest), for int8/int4
+    :param error_feedback: with a codec: ``True`` (default) encodes the innovation relative to the controller's copy,
+        so each upload carries the quantisation error of the earlier ones; ``False`` drops it (the errors add up).
+        Each learner keeps its residual (what the controller's copy lacks of its last upload) as local state
     :param setting: ``"auto"`` (multi-agent for an agent-grouped VecEnv, else parallel), ``"parallel"`` or
         ``"multi_agent"``
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
@@ -122,7 +140,11 @@ class LAPG(AggregatedPolicyGradient):
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
-    rule_class = LAPGCondition
+    @property
+    def rule_class(self) -> type[CommunicationRule]:  # type: ignore[override]
+        """The rule kind ``trigger`` names (:data:`sb3_lapg.common.adaptive_rule.TRIGGERS`)."""
+        return trigger_rule(self.__dict__.get("trigger", "fixed"))
+
     # the rule's hyper-parameters, one source of truth: reading or setting model.xi reads or sets model.rule.xi
     D = rule_hyperparameter("D", "D, the number of past parameter differences in the LAPG condition.")
     xi = rule_hyperparameter("xi", "ξ, the weight of the parameter-movement term (1/D when constructed with None).")
@@ -133,6 +155,12 @@ class LAPG(AggregatedPolicyGradient):
     innovation = rule_hyperparameter("innovation", "``\"same_sample\"`` or ``\"stale\"`` (eq. (15)'s).")
     is_clip = rule_hyperparameter("is_clip", "The truncation c of the importance ratios (``None``: none).")
     upload = rule_hyperparameter("upload", "``\"window_mean\"`` or ``\"fresh\"`` (the paper's).")
+    upload_budget = rule_hyperparameter("upload_budget", "ρ, the adaptive trigger's upload budget (``None``: 1/(2M)).")
+    xi_max = rule_hyperparameter("xi_max", "The adaptive trigger's cap on ξ^k (``None``: none).")
+    upload_codec = rule_hyperparameter("upload_codec", "How uploads are encoded: none, fp16, int8 or int4.")
+    codec_rounding = rule_hyperparameter("codec_rounding", "``\"stochastic\"`` or ``\"deterministic\"``.")
+    error_feedback = rule_hyperparameter("error_feedback", "Whether each upload carries the earlier quantisation "
+                                         "errors.")
 
     def __init__(
         self,
@@ -153,6 +181,12 @@ class LAPG(AggregatedPolicyGradient):
         innovation: str = "same_sample",
         is_clip: float | None = None,
         upload: str = "window_mean",
+        trigger: str = "fixed",
+        upload_budget: float | None = None,
+        xi_max: float | None = None,
+        upload_codec: str = "none",
+        codec_rounding: str = "stochastic",
+        error_feedback: bool = True,
         setting: str = "auto",
         n_envs: int | None = None,
         n_episodes: int | None = None,
@@ -164,8 +198,19 @@ class LAPG(AggregatedPolicyGradient):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        self.trigger = trigger
+        rule_class = trigger_rule(trigger)
         self._rule_kwargs = dict(D=D, xi=xi, sigma2=sigma2, sigma2_coef=sigma2_coef, movement=movement,
-                                 max_staleness=max_staleness, innovation=innovation, is_clip=is_clip, upload=upload)
+                                 max_staleness=max_staleness, innovation=innovation, is_clip=is_clip, upload=upload,
+                                 upload_codec=upload_codec, codec_rounding=codec_rounding,
+                                 error_feedback=error_feedback)
+        for name, value in (("upload_budget", upload_budget), ("xi_max", xi_max)):
+            if name in rule_class.HYPERPARAMETERS:
+                self._rule_kwargs[name] = value
+            elif value is not None:
+                raise ValueError(f"{name}={value!r} applies only with trigger='adaptive' (got trigger={trigger!r}); "
+                                 f"drop {name}")
+        assert set(ADAPTIVE_HYPERPARAMETERS) <= set(trigger_rule("adaptive").HYPERPARAMETERS)
         super().__init__(
             policy,
             env,
