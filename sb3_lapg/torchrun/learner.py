@@ -74,6 +74,8 @@ class Learner:
         self.anchor = th.zeros(self.n_params, device=self.model.device)
         self.record = record
         self.rollouts: list[Rollout] = []
+        #: the encoded bytes of the last upload (``None``: float32, the innovation's own bytes)
+        self.payload: th.Tensor | None = None
 
     @property
     def rule_size(self) -> int:
@@ -145,8 +147,11 @@ class Learner:
                                                      learners=[self.learner])
         uploaded = bool(decision.uploaded[0])
         innovation = None
+        self.payload = None
         if uploaded:
             innovation = innovations[0]
+            # with an upload_codec the PAYLOAD carries these bytes, which decode to exactly ``innovation``
+            self.payload = None if decision.payload is None else decision.payload[0]
             # the controller adds δ∇_m to its copy; doing the same here keeps both copies bit-identical
             self.lagged = self.lagged + innovation
             self.anchor = model.parameter_vector().to(self.anchor.dtype)  # θ̂_m = θ^k, as the controller records

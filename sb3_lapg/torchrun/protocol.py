@@ -12,14 +12,17 @@ ANCHOR       controller → m  after LAGGED, only with ``innovation="same_sample
                              θ̂_m, the θ^k of m's last applied upload
 REPORT       m → controller  k, the "I upload" flag, timesteps, mean return,         48
                              ‖δ∇_m^k‖² and the trigger's right-hand side
-PAYLOAD      m → controller  only when m uploads: the innovation δ∇_m^k              4 · P
+PAYLOAD      m → controller  only when m uploads: the innovation δ∇_m^k, encoded     B (4 · P for ``none``)
+                             by the run's ``upload_codec``
 RESTORE      controller → m  only with ``FLAG_RESTORE`` (a resumed run): learner m's  8 · S
                              local state from the checkpoint
 LOCAL_STATE  m → controller  only with ``FLAG_CHECKPOINT``: m's local state after    8 · S
                              iteration k, for the checkpoint
 ===========  ==============  ======================================================  ==========================
 
-P is the number of actor parameters (θ), R the size of the rule's state (D for LAPG, 0 for DistPG); θ and the
+B is the codec's upload size (:meth:`~sb3_lapg.common.codecs.UploadCodec.nbytes`: 4P for ``none``, 4 + 2P for
+``fp16``, 4 + P for ``int8``, 4 + ⌈P/2⌉ for ``int4``). P is the number of actor parameters (θ), R the size of the
+rule's state (D for LAPG, 0 for DistPG); θ and the
 gradients travel in the policy's dtype (4 bytes for float32). S is the size of one learner's local state
 (:meth:`~sb3_lapg.common.base_class.AggregatedPolicyGradient.local_state_vector`: with ``baseline="critic"`` its
 critic's parameters, Adam's moments and step counts; with ``upload="window_mean"`` its window's gradient sum and
@@ -42,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch as th
 
+from sb3_lapg.common.codecs import PayloadError, UploadCodec
 from sb3_lapg.torchrun.auth import MessageAuth
 
 TAG_HEADER = 1
@@ -202,11 +206,15 @@ class Wire:
     :param n_steps: the steps one learner samples per iteration (the only valid REPORT ``timesteps``).
     :param local_state_size: S, the size of one learner's local state (0: the learners keep none, and a HEADER
         that asks for it is refused).
+    :param codec: how a PAYLOAD is encoded (default: float32, the innovation's own bytes).
     """
 
     def __init__(self, auth: MessageAuth, n_params: int, rule_size: int, dtype: th.dtype, n_steps: int,
-                 local_state_size: int = 0) -> None:
+                 local_state_size: int = 0, codec: UploadCodec | None = None) -> None:
         self.auth = auth
+        self.codec = codec if codec is not None else UploadCodec()
+        self.payload_nbytes = (vector_nbytes(n_params, dtype) if self.codec.exact else self.codec.nbytes(n_params)) + (
+            auth.overhead)
         self.local_state_size = local_state_size
         self.critic_nbytes = critic_nbytes(local_state_size) + auth.overhead
         self.n_params = n_params
@@ -225,6 +233,16 @@ class Wire:
         """A LAGGED (``kind=TAG_LAGGED``), ANCHOR (``TAG_ANCHOR``) or PAYLOAD (``TAG_PAYLOAD``) message of
         iteration k."""
         return self.auth.seal(as_bytes(vector), kind, sender, receiver, iteration)
+
+    def seal_payload(self, innovation: th.Tensor, encoded: th.Tensor | None, sender: int, iteration: int) -> th.Tensor:
+        """A PAYLOAD of iteration k: ``encoded`` (the codec's bytes of ``innovation``, from the learner's decision),
+        or without a codec the innovation's own bytes."""
+        if self.codec.exact:
+            return self.seal_vector(innovation, TAG_PAYLOAD, sender, 0, iteration)
+        if encoded is None or encoded.dtype != th.uint8 or encoded.numel() != self.codec.nbytes(self.n_params):
+            nbytes = self.codec.nbytes(self.n_params)
+            raise ValueError(f"an {self.codec.name} PAYLOAD needs the encoded upload ({nbytes} bytes)")
+        return self.auth.seal(encoded.contiguous(), TAG_PAYLOAD, sender, 0, iteration)
 
     def seal_report(self, report: Report, sender: int) -> th.Tensor:
         return self.auth.seal(as_bytes(pack_report(report)), TAG_REPORT, sender, 0, report.iteration)
@@ -268,6 +286,21 @@ class Wire:
         if not bool(th.isfinite(vector).all()):
             bad = int((~th.isfinite(vector)).sum())
             raise MessageError(f"{what} has {bad} non-finite value(s) of {vector.numel()}")
+        return vector
+
+    def open_payload(self, message: th.Tensor, sender: int, iteration: int) -> th.Tensor:
+        """The finite ``(P,)`` innovation of a PAYLOAD of iteration k, decoded by the run's codec (a malformed code
+        or scale is a :class:`MessageError`)."""
+        if self.codec.exact:
+            return self.open_vector(message, TAG_PAYLOAD, sender, 0, iteration)
+        message = self._body(message, self.payload_nbytes, "PAYLOAD")
+        body = self.auth.open(message, TAG_PAYLOAD, sender, 0, iteration)
+        try:
+            vector = self.codec.decode(body, self.n_params, self.dtype)
+        except PayloadError as error:
+            raise MessageError(f"PAYLOAD: {error}") from None
+        if not bool(th.isfinite(vector).all()):
+            raise MessageError(f"PAYLOAD decodes to {int((~th.isfinite(vector)).sum())} non-finite value(s)")
         return vector
 
     def open_local_state(self, message: th.Tensor, kind: int, sender: int, receiver: int, iteration: int) -> th.Tensor:

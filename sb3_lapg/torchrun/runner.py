@@ -142,7 +142,8 @@ class ControllerLoop:
         self.log = log
         self.store = store
         self.wire = Wire(auth or MessageAuth(None), controller.n_params, controller.rule_size,
-                         controller.theta_dtype, config.n_steps, controller.local_state_size)
+                         controller.theta_dtype, config.n_steps, controller.local_state_size,
+                         codec=controller.model.rule.codec)
         self.events: queue.Queue[int] = queue.Queue()
         fresh = controller.iterations_done == 0  # both sides start from ∇̂_m(θ̂_m) = 0
         # a resumed run's learners are new processes: they get their checkpointed local states (where collected)
@@ -162,7 +163,7 @@ class ControllerLoop:
         if kind == "report":
             nbytes, tag = self.wire.report_nbytes, TAG_REPORT
         else:
-            nbytes, tag = self.wire.vector_nbytes, TAG_PAYLOAD
+            nbytes, tag = self.wire.payload_nbytes, TAG_PAYLOAD
         ch.expect = kind
         ch.pending = self.transport.recv(receive_buffer(nbytes), ch.rank, tag, notify=self.events, token=m)
 
@@ -190,7 +191,7 @@ class ControllerLoop:
             elif ch.report is None:  # cannot happen: these receives are posted only after a valid REPORT
                 raise MessageError(f"a {kind} without its REPORT")
             elif ch.expect == "payload":
-                ch.innovation = self.wire.open_vector(data, TAG_PAYLOAD, ch.rank, 0, ch.report.iteration)
+                ch.innovation = self.wire.open_payload(data, ch.rank, ch.report.iteration)
             else:
                 critic = self.wire.open_local_state(data, TAG_LOCAL_STATE, ch.rank, 0, ch.report.iteration)
                 self.ctrl.check_local_state(critic)
@@ -404,7 +405,7 @@ class LearnerLoop:
         self.rank = step.learner + 1
         self.dtype = next(step.model.policy.parameters()).dtype
         self.wire = Wire(auth or MessageAuth(None), step.n_params, rule_size, self.dtype, config.n_steps,
-                         step.local_state_size)
+                         step.local_state_size, codec=step.model.rule.codec)
         self.sends: list[Pending] = []
 
     def _controller_finished(self) -> bool:
@@ -490,7 +491,7 @@ class LearnerLoop:
             self.sends.append(self.transport.send(wire.seal_report(report, self.rank), 0, TAG_REPORT))
             if innovation is not None:
                 self.sends.append(self.transport.send(
-                    wire.seal_vector(innovation, TAG_PAYLOAD, self.rank, 0, header.iteration), 0, TAG_PAYLOAD))
+                    wire.seal_payload(innovation, self.step.payload, self.rank, header.iteration), 0, TAG_PAYLOAD))
             if header.flags & FLAG_CHECKPOINT:  # the local state after iteration k, for the controller's checkpoint
                 self.sends.append(self.transport.send(
                     wire.seal_local_state(self.step.local_state(), TAG_LOCAL_STATE, self.rank, 0, header.iteration), 0,
@@ -549,7 +550,7 @@ class SimulatedLinks:
         self.restore = [not fresh and ctrl.local_state(m) is not None for m in range(len(learners))]
         self.traffic: list[Traffic] = []
         self.wire = Wire(auth or MessageAuth(None), ctrl.n_params, ctrl.rule_size, ctrl.theta_dtype,
-                         ctrl.config.n_steps, ctrl.local_state_size)
+                         ctrl.config.n_steps, ctrl.local_state_size, codec=ctrl.model.rule.codec)
 
     def __call__(self, header: Header) -> Exchange:
         traffic, link, wire, k = Traffic(), self.link, self.wire, header.iteration
@@ -582,8 +583,8 @@ class SimulatedLinks:
             report, innovation = learner.step(opened)
             reports[m] = wire.open_report(carry("up", wire.seal_report(report, rank)), rank)
             if innovation is not None:
-                payload = carry("up", wire.seal_vector(innovation, TAG_PAYLOAD, rank, 0, k))
-                innovations[m] = wire.open_vector(payload, TAG_PAYLOAD, rank, 0, k)
+                payload = carry("up", wire.seal_payload(innovation, learner.payload, rank, k))
+                innovations[m] = wire.open_payload(payload, rank, k)
             if opened.flags & FLAG_CHECKPOINT:
                 message = carry("up", wire.seal_local_state(learner.local_state(), TAG_LOCAL_STATE, rank, 0, k),
                                 checkpoint=True)
