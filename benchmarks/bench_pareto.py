@@ -17,6 +17,7 @@ import argparse
 import csv
 import multiprocessing as mp
 import os
+import time
 import warnings
 
 import numpy as np
@@ -57,7 +58,18 @@ RULES: dict[str, dict] = {
     "window same-sample+D̄=1 ξ=10/D": dict(xi=10 / D, innovation="same_sample", upload="window_mean",
                                           max_staleness=1),
     "stale+D̄=1 ξ=10/D": dict(xi=10 / D, innovation="stale", upload="fresh", max_staleness=1),
+    # issue 24: the adaptive trigger (an upload budget sets ξ^k online) and encoded uploads (LAQ-style, with error
+    # feedback); "PG int8" is DistPG with int8 uploads
+    "adaptive": dict(trigger="adaptive"),
+    "adaptive int8": dict(trigger="adaptive", upload_codec="int8"),
+    "adaptive int4": dict(trigger="adaptive", upload_codec="int4"),
+    "window same-sample ξ=1/D int8": dict(xi=1 / D, innovation="same_sample", upload="window_mean",
+                                          upload_codec="int8"),
+    "PG int8": dict(upload_codec="int8"),
 }
+#: issue 24's rules (their rows keep bytes and curves, in their own CSV: ``--out docs/results/pareto-adaptive``)
+CODEC_RULES = ("PG", "window same-sample ξ=1/D", "window same-sample ξ=5/D", "adaptive", "adaptive int8",
+               "adaptive int4", "window same-sample ξ=1/D int8", "PG int8")
 SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)",
           "CartPole-v1-c": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)",
           "coopnav-parallel-M2-critic": "heterogeneous (c = 1, 0.2)",
@@ -90,7 +102,7 @@ def one_run(args: tuple[str, str, int]) -> dict:
 
     th.set_num_threads(1)
     warnings.filterwarnings("ignore")
-    algo = "distpg" if rule == "PG" else "lapg"
+    algo = "distpg" if rule.startswith("PG") else "lapg"
     if setup.startswith("CartPole-v1"):  # the defaults; equal learners, or reward scales c_m
         from sb3_lapg.wrappers import make_learner_vec_env
 
@@ -98,6 +110,7 @@ def one_run(args: tuple[str, str, int]) -> dict:
         env = "CartPole-v1" if setup == "CartPole-v1" else make_learner_vec_env(
             "CartPole-v1", len(CARTPOLE_SCALES), reward_scales=list(CARTPOLE_SCALES), seed=seed)
         model = cls("MlpPolicy", env, seed=seed, **overrides)
+        start = time.process_time()
         model.learn(CARTPOLE_STEPS)
     else:
         experiment = load_experiment(packaged_config(algo), setup, algo)
@@ -105,10 +118,17 @@ def one_run(args: tuple[str, str, int]) -> dict:
         scale = 4 if variant == "N40" else 1  # N = 40 episodes: 4x n_steps, the same number of iterations
         n_steps = int(experiment.hyperparams["n_steps"]) * scale
         model = experiment.make_model(env, seed=seed, device="cpu", n_steps=n_steps, **overrides)
+        start = time.process_time()
         model.learn(experiment.n_timesteps * scale)
     ledger = model.communication
-    return {"setup": name, "rule": rule, "seed": seed, "final_return": float(np.mean(ledger.mean_returns[-10:])),
-            "total_uploads": int(ledger.total_uploads), "iterations": int(ledger.n_iterations)}
+    row = {"setup": name, "rule": rule, "seed": seed, "final_return": float(np.mean(ledger.mean_returns[-10:])),
+           "total_uploads": int(ledger.total_uploads), "iterations": int(ledger.n_iterations)}
+    if rule in CODEC_RULES:  # issue 24's rows also keep the bytes, the compute time and the per-iteration curve
+        row.update(bytes_uploaded=int(ledger.bytes_uploaded), bytes_per_upload=int(ledger.bytes_per_upload),
+                   n_params=int(model.n_params), compute_s=time.process_time() - start,
+                   returns=" ".join(f"{r:.4f}" for r in ledger.mean_returns),
+                   uploads=" ".join(str(int(u)) for u in ledger.uploads_per_iteration))
+    return row
 
 
 def _rule_styles(plt) -> dict[str, tuple]:
@@ -122,7 +142,128 @@ def _rule_styles(plt) -> dict[str, tuple]:
             color = plt.get_cmap(cmap)(0.4 + 0.55 * i / max(1, len(members) - 1))
             styles[rule] = (color, markers[i % len(markers)], 5)
     styles["window same-sample ξ=1/D"] = ("crimson", "*", 11)
+    extra = [r for r in RULES if r not in styles]  # issue 24's: the adaptive trigger and the codecs
+    for i, rule in enumerate(extra):
+        styles[rule] = (plt.get_cmap("tab10")(i % 10), "P^v<>"[i % 5], 7)
     return styles
+
+
+def _write_rows(path: str, rows: list[dict]) -> None:
+    fields = list(dict.fromkeys(key for row in rows for key in row))
+    with open(path + ".tmp", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=fields, restval="")
+        writer.writeheader()
+        writer.writerows(sorted(rows, key=lambda r: (r["setup"], r["rule"], r["seed"])))
+    os.replace(path + ".tmp", path)
+
+
+LINK_BPS = 1e6  # the link model of issue 24's wall-clock plot: one 1 Mbit/s uplink at the controller
+REPORT_BYTES = 48
+FIXED_XI = ("window same-sample ξ=1/D", "window same-sample ξ=5/D")  # the fixed-ξ rules the adaptive one must beat
+
+
+def _curves(row: dict) -> dict[str, np.ndarray]:
+    """Per-iteration curves of one run: the 10-iteration running mean return, cumulative uploads and bytes, and
+    the modelled wall-clock (the run's CPU time per iteration plus the uplink's 8·(48 M + B·uploads)/1 Mbit/s)."""
+    returns = np.array([float(x) for x in row["returns"].split()])
+    uploads = np.array([int(x) for x in row["uploads"].split()])
+    smooth = np.array([returns[max(0, k - 9):k + 1].mean() for k in range(len(returns))])
+    learners = int(uploads[0])  # every learner uploads at iteration 1
+    link = 8.0 * (REPORT_BYTES * learners + int(row["bytes_per_upload"]) * uploads) / LINK_BPS
+    seconds = float(row["compute_s"]) / len(returns) + link
+    return {"return": smooth, "uploads": np.cumsum(uploads), "bytes": np.cumsum(uploads) * int(row["bytes_per_upload"]),
+            "time": np.cumsum(seconds)}
+
+
+def _mean_return_over(curve: dict[str, np.ndarray], axis: str, end: float) -> float:
+    """The area under return-vs-``axis`` from 0 to ``end``, divided by ``end`` (a step function of the iterations)."""
+    x = np.concatenate([[0.0], curve[axis].astype(float)])
+    y = curve["return"]
+    widths = np.clip(np.minimum(x[1:], end) - np.minimum(x[:-1], end), 0, None)
+    return float((widths * y).sum() / end)
+
+
+def _goal(rule: str, met: bool) -> str:
+    return "—" if rule == "PG" else ("yes" if met else "no")
+
+
+def goals_report(rows: list[dict], out: str) -> None:
+    """Issue 24's goals table (markdown, printed) and the return-vs-uploads / bytes / wall-clock figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in rows if r.get("returns")]
+    setups = [s for s in SETUPS if any(r["setup"] == s for r in rows)]
+    rules = [r for r in CODEC_RULES if any(x["rule"] == r for x in rows)]
+    print("| set-up | rule | seeds | final return | ≥ PG − std | uploads / PG | ≤ 1/M | bytes / PG | ≤ 1/(4M) | "
+          "AUC (uploads) vs best fixed ξ | time to PG's return / PG's |")
+    print("|---|---|---:|---:|---|---:|---|---:|---|---|---:|")
+    fig, axes = plt.subplots(len(setups), 3, figsize=(16, 3.6 * len(setups) + 1.2), squeeze=False)
+    for row_axes, setup in zip(axes, setups, strict=True):
+        runs = {rule: [r for r in rows if r["setup"] == setup and r["rule"] == rule] for rule in rules}
+        pg = runs.get("PG") or []
+        if not pg:
+            continue
+        m = int(pg[0]["total_uploads"]) // int(pg[0]["iterations"])
+        pg_ret = np.array([float(r["final_return"]) for r in pg])
+        pg_up = np.mean([int(r["total_uploads"]) for r in pg])
+        pg_bytes = np.mean([int(r["bytes_uploaded"]) for r in pg])
+        curves = {rule: [_curves(r) for r in rs] for rule, rs in runs.items() if rs}
+
+        def mean_curve(cs: list[dict[str, np.ndarray]], axis: str) -> tuple[np.ndarray, np.ndarray]:
+            n = min(len(c["return"]) for c in cs)  # iteration-aligned means over the seeds
+            return np.mean([c[axis][:n] for c in cs], axis=0), np.mean([c["return"][:n] for c in cs], axis=0)
+
+        target = float(mean_curve(curves["PG"], "time")[1][-1])  # PG's final return, mean over seeds
+
+        def time_to(cs: list[dict[str, np.ndarray]], target: float = target) -> float:
+            """When the seed-mean curve first reaches PG's final return, in modelled seconds."""
+            seconds, returns = mean_curve(cs, "time")
+            reached = np.flatnonzero(returns >= target - 1e-9 * abs(target))
+            return float(seconds[reached[0]]) if len(reached) else float("inf")
+
+        pg_time = time_to(curves["PG"])
+        for rule, rs in runs.items():
+            if not rs:
+                continue
+            ret = np.array([float(r["final_return"]) for r in rs])
+            up = np.mean([int(r["total_uploads"]) for r in rs]) / pg_up
+            by = np.mean([int(r["bytes_uploaded"]) for r in rs]) / pg_bytes
+            close = ret.mean() >= target - pg_ret.std()
+            auc = ""
+            if rule.startswith("adaptive") and all(f in curves for f in FIXED_XI):
+                end = min(min(c["uploads"][-1] for c in curves[f]) for f in (rule, *FIXED_XI))
+                ours = np.mean([_mean_return_over(c, "uploads", end) for c in curves[rule]])
+                best = max(np.mean([_mean_return_over(c, "uploads", end) for c in curves[f]]) for f in FIXED_XI)
+                auc = f"{'yes' if ours >= best else 'no'} ({ours:.2f} vs {best:.2f})"
+            ratio = time_to(curves[rule]) / pg_time
+            reached = f"{ratio:.2f}" if np.isfinite(ratio) else "not reached"
+            print(f"| {setup} | {rule} | {len(rs)} | {ret.mean():.2f} ± {ret.std():.2f} | {_goal(rule, close)} | "
+                  f"{up:.3f} | {_goal(rule, up <= 1 / m)} | {by:.4f} | {_goal(rule, by <= 1 / (4 * m))} | {auc} | "
+                  f"{reached} |",
+                  flush=True)
+            for ax, axis in zip(row_axes, ("uploads", "bytes", "time"), strict=True):
+                x, y = mean_curve(curves[rule], axis)
+                style = "-" if rule.startswith(("adaptive", "PG")) else "--"
+                ax.plot(x, y, style, label=rule, linewidth=1.5 if rule.startswith("adaptive") else 1.0,
+                        color="black" if rule == "PG" else None)
+        for ax, label in zip(row_axes, ("cumulative uploads", "cumulative uplink bytes",
+                                        "modelled wall-clock (s): CPU time + 1 Mbit/s uplink"), strict=True):
+            ax.axhspan(target - pg_ret.std(), target + pg_ret.std(), color="grey", alpha=0.15)
+            ax.set_xlabel(label)
+            ax.set_ylabel("return (10-iteration mean)")
+            ax.set_title(f"{setup}: {SETUPS[setup]}", fontsize=8)
+        row_axes[1].set_xscale("log")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.suptitle("Adaptive trigger and encoded uploads: mean over seeds; grey: PG's final return ± one seed std",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 1.0 / (3.6 * len(setups) + 1.2), 1, 0.98))
+    for fmt in ("png", "svg"):
+        fig.savefig(os.path.join(out, f"goals.{fmt}"), dpi=100)
+    print(f"figure: {os.path.join(out, 'goals.png')}")
 
 
 def main() -> None:
@@ -136,27 +277,36 @@ def main() -> None:
                         help="run only these set-ups (default: the five without a variant); the other rows are "
                         "kept from <out>/pareto.csv")
     parser.add_argument("--report-only", action="store_true", help="only redo the table and figure from the CSV")
+    parser.add_argument("--goals", action="store_true", help="also print issue 24's goals table and draw the return "
+                        "vs uploads / bytes / wall-clock figure (rows with curves: the rules of CODEC_RULES)")
+    parser.add_argument("--skip-done", action="store_true", help="run only the jobs that <out>/pareto.csv lacks")
     args = parser.parse_args()
     rules, setups = args.rules or list(RULES), args.setups or DEFAULT_SETUPS
     jobs = [(s, r, seed) for seed in args.seeds for s in setups for r in rules]
     if args.report_only:
         jobs = []  # keep every row of the CSV
-    rows = []
-    if jobs:
-        with mp.get_context("spawn").Pool(args.jobs) as pool:
-            rows = list(pool.imap_unordered(one_run, jobs))
+    previous_rows = os.path.join(args.out, "pareto.csv")
+    if args.skip_done and os.path.exists(previous_rows):
+        with open(previous_rows, newline="") as file:
+            have = {(r["setup"], r["rule"], int(r["seed"])) for r in csv.DictReader(file)}
+        jobs = [job for job in jobs if job not in have]
     os.makedirs(args.out, exist_ok=True)
     previous = os.path.join(args.out, "pareto.csv")
+    kept = []
     if os.path.exists(previous):
         with open(previous, newline="") as file:
             done = {(s, r, seed) for s, r, seed in jobs}  # rows re-run now replace their old copies
             kept = [r for r in csv.DictReader(file) if (r["setup"], r["rule"], int(r["seed"])) not in done]
-        rows += [{**r, "seed": int(r["seed"]), "final_return": float(r["final_return"]),
-                  "total_uploads": int(r["total_uploads"]), "iterations": int(r["iterations"])} for r in kept]
-    with open(os.path.join(args.out, "pareto.csv"), "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(sorted(rows, key=lambda r: (r["setup"], r["rule"], r["seed"])))
+        kept = [{**r, "seed": int(r["seed"]), "final_return": float(r["final_return"]),
+                 "total_uploads": int(r["total_uploads"]), "iterations": int(r["iterations"])} for r in kept]
+    rows = list(kept)
+    if jobs:
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            for row in pool.imap_unordered(one_run, jobs):
+                rows.append(row)
+                _write_rows(previous, rows)  # after every run: an interrupted sweep keeps what it ran
+    if rows:
+        _write_rows(previous, rows)
     if not rows:
         raise SystemExit(f"no rows to report: {previous} does not exist; run without --report-only first")
     print("final return: mean of the last 10 iterations; mean ± std over seeds")
@@ -212,6 +362,8 @@ def main() -> None:
     for fmt in ("png", "svg"):
         fig.savefig(os.path.join(args.out, f"pareto.{fmt}"), dpi=110)
     print(f"figure: {os.path.join(args.out, 'pareto.png')}")
+    if args.goals:
+        goals_report(rows, args.out)
 
 
 if __name__ == "__main__":

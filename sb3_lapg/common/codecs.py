@@ -4,12 +4,12 @@ A codec turns one learner's ``(P,)`` innovation into bytes and back (Sun, Chen, 
 efficient distributed learning via lazily aggregated quantized gradients", NeurIPS 2019):
 
 - ``"none"``: float32, 4P bytes, exact (the paper's upload, bit for bit);
-- ``"fp16"``: a float32 scale s = max_i |x_i| then x/s in IEEE half precision (round to nearest): 4 + 2P bytes. The
+- ``"fp16"``: a float32 scale s = max_i ``|x_i|`` then x/s in IEEE half precision (round to nearest): 4 + 2P bytes. The
   scale keeps every entry in [−1, 1], so no gradient overflows half precision (whose largest value is 65504);
 - ``"int8"`` / ``"int4"``: the scale s, then q_i ∈ {−L..L}, L = 127 / 7, with x_i ≈ q_i s / L: 4 + P or
   4 + ⌈P/2⌉ bytes (two's-complement bytes; nibbles q + 8, two per byte, low nibble first). Rounding
-  ``"deterministic"`` (to nearest: |x_i − x̂_i| ≤ s/(2L)) or ``"stochastic"`` (q_i = ⌊x_i L/s + U_i⌋ with
-  U_i ~ U[0, 1): unbiased, E x̂_i = x_i, and |x_i − x̂_i| < s/L).
+  ``"deterministic"`` (to nearest: ``|x_i − x̂_i| ≤ s/(2L)``) or ``"stochastic"`` (q_i = ⌊x_i L/s + U_i⌋ with
+  U_i ~ U[0, 1): unbiased, E x̂_i = x_i, and ``|x_i − x̂_i| < s/L``).
 
 Error feedback (the quantisation error is not lost) and the residual that a learner keeps are in
 :class:`CodecState`; the rule (:mod:`sb3_lapg.common.rules`) decides what is encoded and tests the decoded vector,
@@ -80,7 +80,7 @@ class UploadCodec:
         return _SCALE_BYTES + (n_params + 1) // 2
 
     def error_bound(self, scale: float) -> float:
-        """The largest |x_i − x̂_i| for a vector whose largest |x_i| is ``scale`` (float32 rounding aside)."""
+        """The largest ``|x_i − x̂_i|`` for a vector whose largest ``|x_i|`` is ``scale`` (float32 rounding aside)."""
         if self.name == "none":
             return 0.0
         if self.name == "fp16":
