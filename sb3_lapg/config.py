@@ -98,6 +98,8 @@ HYPERPARAM_TYPES: dict[str, str] = {
     "sigma2_coef": "real", "critic_kwargs": "critic", "n_episodes": "int", "movement": "str",
     "max_staleness": "int_or_none", "innovation": "str", "is_clip": "real_or_none", "upload": "str",
     "max_grad_norm": "real", "ent_coef": "real",
+    "trigger": "str", "upload_budget": "real_or_none", "xi_max": "real_or_none", "upload_codec": "str",
+    "codec_rounding": "str", "error_feedback": "bool",
 }
 _CAPS = {"n_steps": MAX_N_STEPS, "D": MAX_HISTORY, "stats_window_size": MAX_HISTORY, "n_episodes": MAX_N_STEPS}
 
