@@ -90,6 +90,8 @@ class RunSpec:
     :param verbose: SB3 verbosity.
     :param device: torch device.
     :param torch_threads: ``torch.set_num_threads``.
+    :param trust_file: ``--resume`` unpickles the checkpoint as SB3 does (``trusted=True``), for a file that needs
+        it and comes from a source you trust (see docs/security.md).
     """
 
     conf_file: str
@@ -109,6 +111,7 @@ class RunSpec:
     verbose: int = 0
     device: str = "cpu"
     torch_threads: int = 1
+    trust_file: bool = False
 
     def experiment(self) -> ExperimentConfig:
         overrides = dict(self.overrides)
@@ -249,7 +252,8 @@ def _train(spec: RunSpec, experiment: ExperimentConfig, env: Any, label: str, re
     if resumed:
         saved = [p for p in (ckpt_path, model_path) if os.path.exists(p)]
         latest = max(saved, key=os.path.getmtime)  # a finished run given a larger budget continues its model
-        model = experiment.algo_class.load(latest, env=env, device=spec.device, tensorboard_log=spec.tensorboard_log)
+        model = experiment.algo_class.load(latest, env=env, device=spec.device, tensorboard_log=spec.tensorboard_log,
+                                           trusted=spec.trust_file)
         model.set_random_seed(spec.seed + 1 + model.communication.n_iterations)
         rewrite_csv(csv_path, model)
     else:
@@ -330,6 +334,8 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-freq", type=int, default=10, help="iterations between checkpoints")
     parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint; skip finished runs")
     parser.add_argument("--overwrite", action="store_true", help="discard existing results of these runs")
+    parser.add_argument("--trust-file", action="store_true",
+                        help="--resume: unpickle the checkpoint as SB3 does; only for files from a trusted source")
     parser.add_argument("--jobs", type=int, default=1, help="runs trained in parallel processes (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--torch-threads", type=int, default=1, help="torch threads per run (default 1)")
@@ -422,7 +428,7 @@ def _specs(args: argparse.Namespace, algos: Sequence[str], conf_files: Sequence[
                                tensorboard_log=args.tensorboard_log, checkpoint_freq=args.checkpoint_freq,
                                resume=args.resume, overwrite=args.overwrite, progress=args.progress,
                                log_every=max(0, args.log_every), verbose=args.verbose, device=args.device,
-                               torch_threads=args.torch_threads)
+                               torch_threads=args.torch_threads, trust_file=args.trust_file)
                 run_dir = spec.run_dir(spec.experiment())  # validates every config before the first run starts
                 if run_dir in specs:
                     print(f"{PROG}: note: {algo} {estimator or 'default estimator'} seed {seed} is already "

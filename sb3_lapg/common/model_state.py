@@ -14,6 +14,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_lapg.common.critics import LocalCritics, resolve_critic_kwargs
 from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.common.legacy import FILE_VERSION
+from sb3_lapg.common.model_file import check_loaded_model, file_label, read_safely
 from sb3_lapg.common.train_mode import check_per_episode_gradients
 from sb3_lapg.validation import short
 
@@ -46,6 +47,15 @@ def rule_hyperparameter(name: str, doc: str = "") -> property:
     return property(get, set_, doc=doc or f"The rule's ``{name}`` (``model.rule.{name}``).")
 
 
+def _algorithm_classes() -> list[type]:
+    found, todo = [], [ModelState]
+    while todo:
+        cls = todo.pop()
+        found.append(cls)
+        todo.extend(cls.__subclasses__())
+    return found
+
+
 class ModelState:
     """Loading and saving, the rule and the critics built from saved values, θ and the lazy state as vectors, and
     the learners' local state (see the module)."""
@@ -57,7 +67,11 @@ class ModelState:
         saved = {name: self.__dict__.pop(name) for name in self.rule_class.HYPERPARAMETERS if name in self.__dict__}
         previous = self.rule
         if previous is not None and not isinstance(previous, self.rule_class):
-            raise ValueError(f"the file's rule is a {type(previous).__name__}, not a {self.rule_class.__name__}")
+            owner = next((c.__name__ for c in _algorithm_classes() if c.__dict__.get("rule_class") is type(previous)),
+                         None)
+            hint = f"; it is a {owner} model: load it with {owner}.load" if owner else ""
+            raise ValueError(f"the file's rule is a {type(previous).__name__}, not the {self.rule_class.__name__} of "
+                             f"{type(self).__name__}{hint}")
         known = previous.hyperparameters() if previous is not None else self._rule_kwargs
         self._rule_kwargs = self.rule_class.validate({**known, **saved})
         self.rule = None
@@ -82,24 +96,37 @@ class ModelState:
     @classmethod
     def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto",
              custom_objects: dict[str, Any] | None = None, print_system_info: bool = False,
-             force_reset: bool = True, **kwargs: Any) -> Any:
-        """SB3's ``load``, refusing a file of the other algorithm class or one that lost its lazy state.
+             force_reset: bool = True, trusted: bool = False, **kwargs: Any) -> Any:
+        """SB3's ``load``, without running code from the file, refusing a file of the other algorithm class, a
+        corrupt one, or one that lost its lazy state (``ValueError``, one line naming the file and the field).
 
         The rule's hyper-parameters may be replaced as any saved value (``custom_objects={"xi": 0.5}`` or
         ``xi=0.5``); the rule is built from them, so it decides with the new value.
         ``env`` may have another number of learners than the model was trained with (to predict or evaluate, e.g.
         on one env); continuing to train then needs the original learners, which :meth:`learn` checks.
+
+        :param trusted: ``False`` (the default): the file's pickled entries are rebuilt with an allow-list of the
+            types this package writes (:mod:`sb3_lapg.common.model_file`) and a file that needs anything else is
+            refused. ``True``: unpickle them as SB3 does, which runs whatever code the file holds; only for a file
+            from a source you trust (see docs/security.md).
         """
-        model = super().load(path, env=env, device=device, custom_objects=custom_objects,
-                             print_system_info=print_system_info, force_reset=force_reset, **kwargs)
-        if th.isnan(model._lagged_gradients).any():
-            raise ValueError(f"{short(path)} has trained but lacks its lagged gradients (pytorch_variables.pth); "
-                             "it cannot be resumed")
-        if model.rule.uses_anchor and th.isnan(model._anchor_parameters).any():
-            raise ValueError(f"{short(path)} has trained with a rule that tests at θ̂_m ({type(model.rule).__name__}"
-                             f" {model.rule.hyperparameters()}) but lacks the learners' upload points θ̂_m "
-                             "(pytorch_variables.pth); it cannot be resumed")
-        model.rule.check_loaded(short(path))
+        if not isinstance(trusted, bool):
+            raise ValueError(f"trusted must be True or False; got {short(trusted)}")
+        if not trusted:
+            custom_objects = read_safely(path, custom_objects)
+        name = file_label(path)
+        try:
+            model = super().load(path, env=env, device=device, custom_objects=custom_objects,
+                                 print_system_info=print_system_info, force_reset=force_reset, **kwargs)
+        except (RuntimeError, KeyError, TypeError, AttributeError, AssertionError, IndexError) as error:
+            # what SB3 and torch raise for a file whose entries have the wrong shape, type or keys
+            first = " ".join(str(error).split()[:40]) or type(error).__name__
+            raise ValueError(f"{name} is not a valid {cls.__name__} file ({type(error).__name__}: {first[:300]})"
+                             ) from None
+        except ValueError as error:
+            message = " ".join(str(error).split())
+            raise ValueError(message if name in message else f"{message} (in {name})") from None
+        check_loaded_model(model, name)
         return model
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:

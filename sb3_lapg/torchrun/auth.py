@@ -25,6 +25,8 @@ SECRET_ENV = "SB3_LAPG_SECRET"
 TAG_NBYTES = 32
 #: the shortest secret accepted, in bytes (HMAC-SHA256's output size: a shorter key is easier to guess)
 MIN_SECRET_NBYTES = 16
+#: the longest secret file read, in bytes (``--secret-file /dev/zero`` is refused, not read into memory)
+MAX_SECRET_FILE_NBYTES = 4096
 _DOMAIN = b"sb3_lapg.torchrun/v1"
 
 
@@ -36,17 +38,21 @@ def read_secret(secret_file: str | None, environ: dict[str, str] | None = None) 
     """The run's shared secret: the contents of ``secret_file`` (one trailing newline dropped), else the value of
     ``$SB3_LAPG_SECRET``, else ``None`` (no authentication).
 
-    :raises ValueError: the file cannot be read, or the secret is shorter than :data:`MIN_SECRET_NBYTES`.
+    :raises ValueError: the file cannot be read or is longer than :data:`MAX_SECRET_FILE_NBYTES`, or the secret
+        (from the file or a set but empty ``$SB3_LAPG_SECRET``) is shorter than :data:`MIN_SECRET_NBYTES`.
     """
     environ = os.environ if environ is None else environ
     if secret_file is not None:
         try:
             with open(secret_file, "rb") as file:
-                secret = file.read()
+                secret = file.read(MAX_SECRET_FILE_NBYTES + 1)
         except OSError as error:
             raise ValueError(f"--secret-file {secret_file!r} cannot be read: {error.strerror}") from None
+        if len(secret) > MAX_SECRET_FILE_NBYTES:
+            raise ValueError(f"--secret-file {secret_file!r} is invalid: it holds more than "
+                             f"{MAX_SECRET_FILE_NBYTES} bytes; a secret is a short random string (e.g. 64 hex digits)")
         secret, source = secret.removesuffix(b"\n").removesuffix(b"\r"), f"--secret-file {secret_file!r}"
-    elif environ.get(SECRET_ENV):
+    elif SECRET_ENV in environ:  # set but empty is a mistake, never "no authentication"
         secret, source = environ[SECRET_ENV].encode(), f"${SECRET_ENV}"
     else:
         return None

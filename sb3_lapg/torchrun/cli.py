@@ -64,6 +64,8 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true", help="continue from <log folder>/checkpoint.zip")
     parser.add_argument("--overwrite", action="store_true",
                         help="discard an existing run's checkpoint.zip and traffic.csv in the log folder")
+    parser.add_argument("--trust-file", action="store_true",
+                        help="resume by unpickling checkpoint.zip as SB3 does; only for files from a trusted source")
     parser.add_argument("--simulate", action="store_true", help="run controller and learners in this process")
     parser.add_argument("--n-learners", type=int, default=None, help="M for --simulate (default: n_envs)")
     parser.add_argument("--device", default="cpu", help="torch device of the policies (default cpu)")
@@ -97,7 +99,7 @@ def config_from_args(args: argparse.Namespace, n_learners: int | None) -> RunCon
         learner_timeout_s=args.learner_timeout_s, controller_timeout_s=args.controller_timeout_s,
         link_latency_ms=args.link_latency_ms, link_bandwidth_mbps=args.link_bandwidth_mbps,
         checkpoint_every=args.checkpoint_every, resume=args.resume, device=args.device,
-        torch_threads=args.torch_threads, verbose=args.verbose,
+        torch_threads=args.torch_threads, verbose=args.verbose, trust_file=args.trust_file,
     )
     return config
 

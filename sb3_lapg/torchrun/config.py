@@ -57,6 +57,8 @@ class RunConfig(core_config.AlgoHyperparams):
     :param device: torch device of the policies.
     :param torch_threads: intra-op threads per process (1: many processes share few cores).
     :param verbose: 0 quiet, 1 one line per iteration on the controller.
+    :param trust_file: resume from a checkpoint by unpickling it as SB3 does (``--trust-file``), for a file that needs
+        it and comes from a source you trust (see docs/security.md); not part of the run's fingerprint.
     """
 
     algo: str
@@ -80,6 +82,7 @@ class RunConfig(core_config.AlgoHyperparams):
     device: str = "cpu"
     torch_threads: int = 1
     verbose: int = 0
+    trust_file: bool = False
 
 
     @property
@@ -232,16 +235,30 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+#: upper bounds of the torchrun flags: generous for real use, far below what overflows a timer or exhausts a machine
+RUN_OPTION_BOUNDS: dict[str, float] = {"learner_timeout_s": 7 * 86400.0, "controller_timeout_s": 7 * 86400.0,
+                                      "link_latency_ms": 60_000.0, "link_bandwidth_mbps": 1e6,
+                                      "checkpoint_every": 10**9, "torch_threads": 1024, "verbose": 2}
+
+
 def _check_run_options(options: dict[str, Any]) -> None:
     positive = ("learner_timeout_s", "controller_timeout_s")
     non_negative = ("link_latency_ms", "link_bandwidth_mbps")
     for key in (*positive, *non_negative):
         value = options.get(key)
+        top = RUN_OPTION_BOUNDS[key]
         if key in options and (isinstance(value, bool) or not isinstance(value, (int, float))
-                               or not math.isfinite(value) or value < 0 or (key in positive and value == 0)):
+                               or not math.isfinite(value) or value < 0 or (key in positive and value == 0)
+                               or value > top):
             bound = "> 0" if key in positive else ">= 0"
-            raise ConfigError(f"--{key.replace('_', '-')} {short(value)} is invalid: it must be a number {bound}")
+            raise ConfigError(f"--{key.replace('_', '-')} {short(value)} is invalid: it must be a number {bound} "
+                              f"and <= {top:g}")
     names = {"checkpoint_every": "--checkpoint-freq", "torch_threads": "--torch-threads"}
     for key, flag in names.items():
-        if key in options and (not _is_int(options[key]) or options[key] < 1):
-            raise ConfigError(f"{flag} {short(options[key])} is invalid: it must be an integer >= 1")
+        if key in options and (not _is_int(options[key]) or not 1 <= options[key] <= RUN_OPTION_BOUNDS[key]):
+            raise ConfigError(f"{flag} {short(options[key])} is invalid: it must be an integer in "
+                              f"[1, {RUN_OPTION_BOUNDS[key]}]")
+    if "verbose" in options and (not _is_int(options["verbose"]) or not 0 <= options["verbose"] <= 2):
+        raise ConfigError(f"--verbose {short(options['verbose'])} is invalid: it must be 0, 1 or 2")
+    if not isinstance(options.get("trust_file", False), bool):
+        raise ConfigError(f"trust_file={short(options['trust_file'])} is invalid: it must be True or False")

@@ -57,7 +57,7 @@ class Controller:
             self.model: AggregatedPolicyGradient = build_model(config, env)
             self.model.run_fingerprint = config.fingerprint()
         else:
-            self.model = config.algo_class.load(checkpoint, env=env, device=config.device)
+            self.model = config.algo_class.load(checkpoint, env=env, device=config.device, trusted=config.trust_file)
             _check_same_run(self.model.run_fingerprint, config.fingerprint(), checkpoint)
         self.n_params = self.model.n_params
         self.theta_dtype = next(self.model.policy.parameters()).dtype

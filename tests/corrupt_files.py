@@ -1,0 +1,284 @@
+"""The corrupt and hostile model files of the hostile-input review, generated from one good file.
+
+    python -m tests.corrupt_files OUT_FOLDER     # writes good.zip and one <kind>.zip per kind below
+
+:data:`KINDS` maps each kind to how the file is damaged and to what the one-line ``ValueError`` of ``load`` must
+name (a regex). ``tests/test_safe_loading.py`` generates them into a temporary folder and loads every one.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+import pickle
+import sys
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+
+class Marker:
+    """Unpickling this creates the file ``path`` (``open(path, "w")``): proof that code from the file ran."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def make_good_file(path: Path, algo: str = "lapg") -> Path:
+    """A small trained model with a critic and the default rule (window, anchors): every member a file can have."""
+    from sb3_lapg import LAPG, DistPG
+
+    cls = LAPG if algo == "lapg" else DistPG
+    model = cls("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=16, seed=0, policy_kwargs={"net_arch": [8]},
+                critic_kwargs={"net_arch": [8], "n_epochs": 1})
+    model.learn(64)
+    model.save(path)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------ editors
+def _members(path: Path) -> dict[str, bytes]:
+    with zipfile.ZipFile(path) as archive:
+        return {name: archive.read(name) for name in archive.namelist()}
+
+
+def _write(members: dict[str, bytes], target: Path) -> None:
+    with zipfile.ZipFile(target, "w") as archive:
+        for name, raw in members.items():
+            archive.writestr(name, raw)
+
+
+def _data(members: dict[str, bytes]) -> dict[str, Any]:
+    return json.loads(members["data"])
+
+
+def _serialized(obj: Any) -> dict[str, str]:
+    return {":type:": str(type(obj)), ":serialized:": base64.b64encode(pickle.dumps(obj)).decode()}
+
+
+def _unpickled(data: dict[str, Any], key: str) -> Any:
+    from sb3_lapg.common.model_file import safe_unpickle
+
+    return safe_unpickle(base64.b64decode(data[key][":serialized:"]))
+
+
+def edit_data(change: Callable[[dict[str, Any]], Any]) -> Callable[[Path, Path, Path], None]:
+    def make(source: Path, target: Path, marker: Path) -> None:
+        members = _members(source)
+        data = _data(members)
+        change(data)
+        members["data"] = json.dumps(data).encode()
+        _write(members, target)
+    return make
+
+
+def set_data(**values: Any) -> Callable[[Path, Path, Path], None]:
+    return edit_data(lambda data: data.update(values))
+
+
+def drop_data(*keys: str) -> Callable[[Path, Path, Path], None]:
+    return edit_data(lambda data: [data.pop(k) for k in keys])
+
+
+def raw_data(raw: bytes) -> Callable[[Path, Path, Path], None]:
+    def make(source: Path, target: Path, marker: Path) -> None:
+        members = _members(source)
+        members["data"] = raw
+        _write(members, target)
+    return make
+
+
+def edit_object(key: str, change: Callable[[Any], Any]) -> Callable[[Path, Path, Path], None]:
+    """Unpickle data[key] (safely), change it, pickle it back."""
+    def apply(data: dict[str, Any]) -> None:
+        obj = _unpickled(data, key)
+        changed = change(obj)
+        data[key] = _serialized(obj if changed is None else changed)
+    return edit_data(apply)
+
+
+def edit_pth(member: str, change: Callable[[Any], Any]) -> Callable[[Path, Path, Path], None]:
+    def make(source: Path, target: Path, marker: Path) -> None:
+        members = _members(source)
+        obj = th.load(io.BytesIO(members[member]), weights_only=True)
+        changed = change(obj)
+        obj = obj if changed is None or isinstance(changed, th.Tensor) else changed
+        buffer = io.BytesIO()
+        th.save(obj, buffer)
+        members[member] = buffer.getvalue()
+        _write(members, target)
+    return make
+
+
+def raw_pth(member: str, raw: Callable[[Path], bytes]) -> Callable[[Path, Path, Path], None]:
+    def make(source: Path, target: Path, marker: Path) -> None:
+        members = _members(source)
+        members[member] = raw(Path(target).with_suffix(".marker"))
+        _write(members, target)
+    return make
+
+
+def bytes_of(change: Callable[[bytes], bytes]) -> Callable[[Path, Path, Path], None]:
+    def make(source: Path, target: Path, marker: Path) -> None:
+        target.write_bytes(change(source.read_bytes()))
+    return make
+
+
+def marker_entry(key: str) -> Callable[[Path, Path, Path], None]:
+    """data[key] replaced by a pickle that would create ``marker``."""
+    def make(source: Path, target: Path, marker: Path) -> None:
+        edit_data(lambda data: data.update({key: {":type:": "x", ":serialized:": base64.b64encode(
+            pickle.dumps(Marker(str(marker)))).decode()}}))(source, target, marker)
+    return make
+
+
+def _flip(raw: bytes) -> bytes:
+    with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+        info = archive.getinfo("policy.pth")
+    offset = info.header_offset + 30 + len(info.filename) + len(info.extra) + info.compress_size // 2
+    return raw[:offset] + bytes([raw[offset] ^ 0xFF]) + raw[offset + 1:]
+
+
+def _torch_pickle(marker: Path) -> bytes:
+    buffer = io.BytesIO()
+    th.save({"weight": Marker(str(marker))}, buffer)
+    return buffer.getvalue()
+
+
+def _first(state: dict, change: Callable[[th.Tensor], th.Tensor]) -> None:
+    key = next(iter(state))
+    state[key] = change(state[key])
+
+
+def _adam(state: dict, value: float) -> None:
+    first = next(iter(state["state"].values()))
+    first["exp_avg_sq"].view(-1)[0] = value
+
+
+def _ledger_n_params(ledger: Any) -> None:
+    ledger.n_params += 1
+
+
+def _ledger_timesteps(ledger: Any) -> None:
+    ledger.timesteps = ledger.timesteps[:-1]
+
+
+@dataclass(frozen=True)
+class Kind:
+    make: Callable[[Path, Path, Path], None]
+    #: what the one-line message must contain (a regex)
+    names: str
+    #: the class whose ``load`` opens it
+    loader: str = "LAPG"
+
+
+KINDS: dict[str, Kind] = {
+    # the archive
+    "truncated_half": Kind(bytes_of(lambda raw: raw[: len(raw) // 2]), "not a model file|truncated"),
+    "truncated_100_bytes": Kind(bytes_of(lambda raw: raw[:100]), "not a model file|truncated"),
+    "empty_file": Kind(bytes_of(lambda raw: b""), "not a model file"),
+    "text_file": Kind(bytes_of(lambda raw: b"CartPole-v1:\n  n_envs: 2\n"), "not a model file"),
+    "flipped_byte_in_policy": Kind(bytes_of(_flip), "policy.pth"),
+    "no_data_member": Kind(lambda s, t, m: _write({k: v for k, v in _members(s).items() if k != "data"}, t),
+                           "no 'data' member"),
+    # the data member
+    "data_not_json": Kind(raw_data(b"{not json"), "'data' is not valid JSON"),
+    "data_not_utf8": Kind(raw_data(b"\xff\xfe\x00"), "'data' is not valid JSON"),
+    "data_as_list": Kind(raw_data(b"[1, 2, 3]"), "'data' must hold a JSON object.*list"),
+    "data_as_number": Kind(raw_data(b"42"), "'data' must hold a JSON object.*int"),
+    "serialized_not_base64": Kind(edit_data(lambda d: d["rule"].update({":serialized:": "%%%not base64"})),
+                                  r"data\['rule'\] is not valid base64"),
+    "serialized_not_text": Kind(edit_data(lambda d: d["rule"].update({":serialized:": 7})),
+                                r"data\['rule'\] has a non-text"),
+    "serialized_garbage": Kind(edit_data(lambda d: d["rule"].update(
+        {":serialized:": base64.b64encode(b"\x80\x05garbage").decode()})), r"data\['rule'\] is a corrupt pickle"),
+    "serialized_truncated": Kind(edit_data(lambda d: d["rule"].update(
+        {":serialized:": d["rule"][":serialized:"][:40]})), r"data\['rule'\]"),
+    "pickle_runs_code": Kind(marker_entry("lr_schedule"), r"data\['lr_schedule'\] needs unpickling (builtins|io).open.*"
+                                                          "trusted=True"),
+    "pickle_names_os_system": Kind(edit_data(lambda d: d.update({"policy_class": {":serialized:": base64.b64encode(
+        b"\x80\x04\x95\x0f\x00\x00\x00\x00\x00\x00\x00\x8c\x02os\x8c\x06system\x93.").decode()}})),
+        r"data\['policy_class'\] needs unpickling os.system"),
+    "policy_class_not_a_policy": Kind(edit_data(lambda d: d.update({"policy_class": _serialized(dict)})),
+                                      r"data\['policy_class'\] needs unpickling builtins.dict"),
+    "rule_replaced_by_ledger": Kind(edit_data(lambda d: d.update({"rule": d["communication"]})), "rule"),
+    "ledger_replaced_by_layout": Kind(edit_data(lambda d: d.update({"communication": d["layout"]})),
+                                      "communication"),
+    "space_replaced_by_deque": Kind(edit_data(lambda d: d.update({"observation_space": d["ep_info_buffer"]})),
+                                    "observation_space"),
+    "ledger_for_other_parameters": Kind(edit_object("communication", _ledger_n_params), "communication"),
+    "ledger_inconsistent": Kind(edit_object("communication", _ledger_timesteps), "communication"),
+    "schedule_replaced_by_rule": Kind(edit_data(lambda d: d.update({"lr_schedule": d["rule"]})), "lr_schedule"),
+    # plain fields: counters, sizes, reals, the rule's hyper-parameters
+    "num_timesteps_negative": Kind(set_data(num_timesteps=-1000), "num_timesteps=-1000"),
+    "num_timesteps_text": Kind(set_data(num_timesteps="abc"), "num_timesteps='abc'"),
+    "num_timesteps_fraction": Kind(set_data(num_timesteps=1.5), "num_timesteps=1.5"),
+    "n_updates_negative": Kind(set_data(_n_updates=-1), "_n_updates=-1"),
+    "n_steps_zero": Kind(set_data(n_steps=0), "n_steps=0"),
+    "n_steps_huge": Kind(set_data(n_steps=10**12), "n_steps=1000000000000"),
+    "rollout_too_large": Kind(set_data(n_steps=1_000_000, n_envs=4096), "n_steps \\* n_envs"),
+    "net_arch_huge": Kind(edit_data(lambda d: d["policy_kwargs"].update(net_arch=[65536, 65536])), "net_arch"),
+    "policy_kwargs_list": Kind(set_data(policy_kwargs=[1]), "policy_kwargs"),
+    "gamma_above_one": Kind(set_data(gamma=2.0), "gamma=2.0"),
+    "learning_rate_nan": Kind(set_data(learning_rate=float("nan")), "learning_rate=nan"),
+    "innovation_evil": Kind(set_data(innovation="evil"), "innovation='evil'"),
+    "upload_evil": Kind(set_data(upload="evil"), "upload='evil'"),
+    "D_negative": Kind(set_data(D=-1), "D=-1"),
+    "xi_nan": Kind(set_data(xi=float("nan")), "xi=nan"),
+    "xi_text": Kind(set_data(xi="x"), "xi='x'"),
+    "file_version_newer": Kind(set_data(file_version=99), "file_version=99"),
+    "file_version_text": Kind(set_data(file_version="2"), "file_version='2'"),
+    "other_algorithm": Kind(set_data(algorithm="DistPG"), "DistPG.load"),
+    "lapg_file_without_algorithm_key_as_distpg": Kind(drop_data("algorithm"), "LAPGCondition", loader="DistPG"),
+    "missing_rule": Kind(drop_data("rule"), "'rule'"),
+    "missing_ledger": Kind(drop_data("communication"), "'communication'"),
+    "missing_observation_space": Kind(drop_data("observation_space"), "observation_space"),
+    # the torch members
+    "policy_wrong_shape": Kind(edit_pth("policy.pth", lambda s: _first(s, lambda t: th.zeros(3, 3))), "size mismatch"),
+    "policy_missing_key": Kind(edit_pth("policy.pth", lambda s: s.pop(next(iter(s)))), "Missing key"),
+    "policy_pickle_in_pth": Kind(raw_pth("policy.pth", _torch_pickle), "'policy.pth' is not a weights-only"),
+    "policy_nan_weight": Kind(edit_pth("policy.pth", lambda s: _first(s, lambda t: t.fill_(float("nan")))),
+                              "policy's parameters"),
+    "adam_state_inf": Kind(edit_pth("policy.optimizer.pth", lambda s: _adam(s, float("inf"))), "optimizer state"),
+    "critic_adam_state_nan": Kind(edit_pth("critics.optimizer.pth", lambda s: _adam(s, float("nan"))),
+                                  "critics' optimizer state"),
+    "critic_wrong_shape": Kind(edit_pth("critics.pth", lambda s: _first(s, lambda t: th.zeros(1))), "size mismatch"),
+    "lagged_gradients_wrong_shape": Kind(edit_pth("pytorch_variables.pth", lambda v: v.update(
+        _lagged_gradients=th.zeros(1, 2))), "_lagged_gradients"),
+    "lagged_gradients_missing": Kind(edit_pth("pytorch_variables.pth", lambda v: v.pop("_lagged_gradients")),
+                                     "lagged gradients"),
+    "lagged_gradients_inf": Kind(edit_pth("pytorch_variables.pth", lambda v: v["_lagged_gradients"].fill_(
+        float("inf"))), "lagged gradients"),
+    "window_count_negative": Kind(edit_pth("pytorch_variables.pth", lambda v: v["_window_count"].fill_(-1.0)),
+                                  "gradient windows"),
+    "pytorch_variables_not_a_dict": Kind(edit_pth("pytorch_variables.pth", lambda v: [1.0]), "pytorch_variables"),
+}
+
+
+def generate(folder: Path) -> dict[str, Path]:
+    """Write ``good.zip`` and every kind into ``folder``; return the kinds' paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    good = make_good_file(folder / "good.zip")
+    paths = {}
+    for name, kind in KINDS.items():
+        target = folder / f"{name}.zip"
+        kind.make(good, target, folder / f"{name}.marker")
+        paths[name] = target
+    return paths
+
+
+if __name__ == "__main__":
+    out = Path(sys.argv[1] if len(sys.argv) > 1 else "corrupt_files")
+    written = generate(out)
+    print(f"{len(written)} kinds in {os.fspath(out)}")
+    _ = np  # numpy is imported for the pickles of the ledger's arrays
