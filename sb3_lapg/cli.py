@@ -48,7 +48,7 @@ from sb3_lapg.config import (
     parse_override,
     safe_load,
 )
-from sb3_lapg.fileio import atomic_save, atomic_write
+from sb3_lapg.fileio import atomic_save, atomic_write, remove_stale_partials
 from sb3_lapg.frontend import EXIT_INTERRUPTED, EXIT_USAGE, OneLineParser
 from sb3_lapg.report import CSV_NAME, read_scaled
 from sb3_lapg.resources import packaged_config
@@ -159,6 +159,7 @@ def run_lock(run_dir: str) -> Iterator[None]:
                               "end, or use another -f/--seed") from None
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
+        remove_stale_partials(run_dir)  # half-written files of a run that was killed: nobody else writes here now
         yield
     finally:
         os.close(fd)  # closing the descriptor releases the lock

@@ -51,6 +51,7 @@ from sb3_lapg.limits import (
     MAX_N_STEPS,
     MAX_N_TIMESTEPS,
     MAX_ROLLOUT_ROWS,
+    MAX_YAML_NODES,
 )
 from sb3_lapg.limits import MAX_LEARNERS as MAX_N_ENVS  # size caps (docs/configs.md), each defined once there
 from sb3_lapg.validation import check_bool, check_int, check_real, short
@@ -111,6 +112,10 @@ class NoAliasSafeLoader(yaml.SafeLoader):
     (a "billion laughs" file) expand to gigabytes once constructed, and a config file has no need for them."""
 
     def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        self._n_nodes = getattr(self, "_n_nodes", 0) + 1
+        if self._n_nodes > MAX_YAML_NODES:  # a long flat list costs seconds and hundreds of MB per MiB
+            raise yaml.composer.ComposerError(None, None, f"more than {MAX_YAML_NODES} YAML nodes (keys, values, "
+                                              "list items): the cap of a config", self.peek_event().start_mark)
         event = self.peek_event()
         if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
             raise yaml.composer.ComposerError(None, None, "anchors and aliases (&name, *name, <<: *name) are not "

@@ -36,6 +36,20 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]
     return path
 
 
+def remove_stale_partials(directory: str | os.PathLike[str]) -> list[str]:
+    """Remove the ``.<name>.<random>.partial`` files :func:`atomic_write` left in ``directory`` when its process was
+    killed mid-write (an exception removes its own). Only call it while holding the directory's run lock: then no
+    live writer owns one. Returns the names removed."""
+    removed = []
+    with contextlib.suppress(FileNotFoundError):
+        for name in os.listdir(directory):
+            if name.startswith(".") and name.endswith(".partial"):
+                with contextlib.suppress(FileNotFoundError, IsADirectoryError, PermissionError):
+                    os.unlink(os.path.join(directory, name))
+                    removed.append(name)
+    return removed
+
+
 def atomic_save(model: Any, path: str | os.PathLike[str]) -> str:
     """``model.save`` (an SB3 model) through :func:`atomic_write`."""
     return atomic_write(path, model.save)

@@ -31,6 +31,7 @@ MODES = {
     "forged": "REPORT and PAYLOAD tags are made with a key that is not the run's secret",
     "upload_flag": "every REPORT's upload flag is flipped",
     "huge_innovation": "every PAYLOAD value is 3e38: finite, but θ's step overflows",
+    "huge_1e20": "every PAYLOAD value is 1e20: finite, but Adam's second moment would overflow",
 }
 FORGED_KEY = b"not the run's secret, but long enough"
 
@@ -86,6 +87,8 @@ class RogueTransport:
             body[:4] = th.tensor([float("nan")], dtype=th.float32).view(th.uint8)
         elif tag == TAG_PAYLOAD and self.mode == "huge_innovation":
             body.view(th.float32)[:] = 3e38
+        elif tag == TAG_PAYLOAD and self.mode == "huge_1e20":
+            body.view(th.float32)[:] = 1e20
         elif tag == TAG_PAYLOAD and self.mode == "short_payload":
             body = body[:-4]
         if self.mode == "forged":

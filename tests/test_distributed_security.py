@@ -212,7 +212,7 @@ EXPECTED_COMPLAINT = {
 }
 
 
-@pytest.mark.parametrize("mode", sorted(set(MODES) - {"huge_innovation"}))
+@pytest.mark.parametrize("mode", sorted(set(MODES) - {"huge_innovation", "huge_1e20"}))
 def test_rogue_learner_is_refused_and_never_applied(mode: str, tmp_path: Path,
                                                     capfd: pytest.CaptureFixture[str]) -> None:
     """From iteration 3 learner 1 sends garbage: it is refused with one line naming it, the iteration and the
@@ -240,22 +240,36 @@ def test_rogue_learner_is_refused_and_never_applied(mode: str, tmp_path: Path,
     assert bool(th.isfinite(saved.parameter_vector()).all()) and bool(th.isfinite(saved.lagged_gradients).all())
 
 
-def test_update_that_would_overflow_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
-    """Finite innovations of 3e38 pass the message checks, but θ's step overflows: the model refuses the update
-    (NonFiniteError), the controller sends STOP (the learners exit 0) and raises, θ is that of the iteration
-    before, and the checkpoint on disk is the last good one."""
-    from sb3_lapg.common.errors import NonFiniteError
-
-    config = config_for(tmp_path / "run", checkpoint_every=1)
-    exits: list[Any] = []
-    with pytest.raises(NonFiniteError, match=f"non-finite step at iteration {ROGUE_FROM}"):
-        run_in_memory(config, {1: "huge_innovation"}, exits=exits)
-    assert exits == [0, 0]
-    good = simulate(config_for(tmp_path / "reference", checkpoint_every=1), stop_after=ROGUE_FROM - 1)
-    saved = Controller(config, str(tmp_path / "run" / CHECKPOINT)).model
-    assert_same_state(saved, good.controller.model)
-    assert saved.communication.n_iterations == ROGUE_FROM - 1
-    assert len(read_rows(tmp_path / "run" / "traffic.csv")) == ROGUE_FROM - 1
+@pytest.mark.parametrize("mode", ["huge_1e20", "huge_innovation"])
+@pytest.mark.parametrize("algo", ["distpg", "lapg"])
+def test_rogue_learner_with_the_secret_sending_1e20_does_not_stop_the_others(mode: str, algo: str, tmp_path: Path,
+                                                                            capfd: pytest.CaptureFixture[str]) -> None:
+    """Issue 22 item 3: from iteration 3 learner 2 holds the secret and sends finite but huge gradients (1e20, 3e38
+    per entry). Each such upload is refused as an outlier (norm > MAX_UPLOAD_NORM_RATIO x the others' median),
+    named on stderr and in the ledger; the learner resyncs; θ, the optimizer state and the checkpoint stay finite;
+    and θ equals a run in which that learner stopped answering at iteration 3: the others learn exactly as
+    without it."""
+    auth = MessageAuth(SECRET)
+    config = config_for(tmp_path / "run", n_learners=3, algo=algo, checkpoint_every=1)
+    ctrl, exits = run_in_memory(config, {2: mode}, auth)
+    err = capfd.readouterr().err
+    complaints = [line for line in err.splitlines() if "learner 2 (rank 3) uploaded at iteration" in line]
+    assert len(complaints) == ITERATIONS - ROGUE_FROM + 1 and "refused" in complaints[0], err
+    assert exits == [0, 0, 0], exits
+    model = ctrl.model
+    assert [r[:2] for r in model.communication.refused_uploads] == [(k, 2) for k in range(ROGUE_FROM,
+                                                                                          ITERATIONS + 1)]
+    assert not model.communication.uploads[ROGUE_FROM - 1:, 2].any()
+    reference = simulate(config_for(tmp_path / "reference", n_learners=3, algo=algo),
+                         drop={k: {2} for k in range(ROGUE_FROM, ITERATIONS + 1)})
+    assert th.equal(model.parameter_vector(), reference.controller.model.parameter_vector())
+    assert th.equal(model.lagged_gradients, reference.controller.model.lagged_gradients)
+    state = [v for s in model.policy.optimizer.state.values() for v in s.values() if th.is_tensor(v)]
+    assert all(bool(th.isfinite(v).all()) for v in state)
+    saved = Controller(config_for(tmp_path / "run", n_learners=3, algo=algo, resume=True),
+                       str(tmp_path / "run" / CHECKPOINT)).model
+    assert th.equal(saved.parameter_vector(), model.parameter_vector())
+    assert len(saved.communication.refused_uploads) == ITERATIONS - ROGUE_FROM + 1
 
 
 # ------------------------------------------------------------------------------------------------ secret

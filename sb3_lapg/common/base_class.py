@@ -44,6 +44,7 @@ from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActo
 from sb3_lapg.common.rollouts import EpisodeRollouts
 from sb3_lapg.common.rounds import AppliedUploads, LearnerStepResult, Uploads, log_entropy, log_round, optimizer_step
 from sb3_lapg.common.rules import CommunicationRule, Decision
+from sb3_lapg.common.sizes import check_model_size, estimate_bytes
 from sb3_lapg.common.train_mode import check_train_mode_layers, update_running_statistics
 from sb3_lapg.common.user_warnings import find_user_stacklevel
 from sb3_lapg.limits import MAX_LEARNERS, MAX_N_STEPS, MAX_SUB_ENVS
@@ -206,6 +207,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
                 "joint policy) use sb3_lapg.wrappers.AgentVecEnv with policy='MultiAgentPolicy'",
                 stacklevel=find_user_stacklevel(),
             )
+        self._check_size()  # before the policy, the buffer and the critics are allocated
         super()._setup_model()
         self.n_learners = self.layout.n_learners
         self._setting = (ParallelSetting(self.layout) if self.layout.setting == "parallel"
@@ -229,6 +231,13 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
             self._lagged_gradients = th.full((self.n_learners, self.n_params), fill, device=self.device)
         if getattr(self, "_anchor_parameters", None) is None:
             self._anchor_parameters = th.full((self.n_learners, self.n_params), fill, device=self.device)
+
+    def _check_size(self) -> None:
+        critic = (resolve_critic_kwargs(self.critic_kwargs)["net_arch"] if baseline_kind(self.baseline) == "critic"
+                  else None)
+        check_model_size(estimate_bytes(self.observation_space, self.action_space, self.policy_kwargs,
+                                        self.layout.n_learners, self.layout.n_agents, self.n_envs, self.n_steps,
+                                        critic))
 
     # ---------------------------------------------------------------------------------------------- training
     def learn(self: SelfAggregatedPG, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 1,

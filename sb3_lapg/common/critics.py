@@ -171,6 +171,8 @@ class LocalCritics(nn.Module):
         left = self.steps_left(steps, target)
         with th.no_grad():  # the scale of what the network outputs: the loss-to-go per step left
             rms = (weight * (target / left) ** 2).sum(dim=0).sqrt()
+            if not bool(th.isfinite(rms).all()):  # losses of a huge scale (1e30): their squares overflow float32
+                rms = (weight.double() * (target.double() / left) ** 2).sum(dim=0).sqrt().clamp(max=3e38).float()
             fresh = self.scale == 0
             self.scale.copy_(th.where(fresh, rms, (1 - SCALE_MOMENTUM) * self.scale + SCALE_MOMENTUM * rms))
             self.scale.clamp_(min=1e-8)

@@ -36,6 +36,16 @@ class CommunicationLedger:
         self._silent = 0
         self._staleness = np.zeros(n_learners, dtype=np.int64)  # iterations since each learner's last upload
 
+    def refuse(self, iteration: int, learner: int, norm: float, median: float) -> None:
+        """Note that learner ``learner``'s upload at ``iteration`` was refused: its gradient's norm ``norm`` was
+        far outside the other learners' (median ``median``); it is not counted as an upload."""
+        self.__dict__.setdefault("refused", []).append((int(iteration), int(learner), float(norm), float(median)))
+
+    @property
+    def refused_uploads(self) -> list[tuple[int, int, float, float]]:
+        """``(iteration, learner, norm, median of the others)`` of every refused upload (:meth:`refuse`)."""
+        return list(self.__dict__.get("refused", []))
+
     def record(self, uploaded: np.ndarray, timesteps: int, mean_return: float = float("nan")) -> None:
         """Append one iteration: ``uploaded`` is the boolean mask ``(M,)`` of learners that uploaded."""
         uploaded = np.asarray(uploaded, dtype=bool)

@@ -67,6 +67,24 @@ CALLABLE: frozenset[tuple[str, str]] = frozenset(
 )
 
 
+_POLICY_CLASSES: set[tuple[str, str]] = set()
+
+
+def allowed_names() -> frozenset[tuple[str, str]]:
+    """:data:`ALLOWED` and the classes ``policy_kwargs`` may hold: the activations and optimizers a config may
+    name (:data:`sb3_lapg.config.ACTIVATIONS`, :data:`~sb3_lapg.config.OPTIMIZERS`) and SB3's feature
+    extractors, as class references (a pickle can name them, never call them)."""
+    if not _POLICY_CLASSES:
+        from stable_baselines3.common import torch_layers
+
+        from sb3_lapg.config import ACTIVATIONS, OPTIMIZERS  # imported here: the config module imports the models
+
+        classes = [*ACTIVATIONS.values(), *OPTIMIZERS.values(), torch_layers.FlattenExtractor,
+                   torch_layers.NatureCNN, torch_layers.CombinedExtractor]
+        _POLICY_CLASSES.update((c.__module__, c.__qualname__) for c in classes)
+    return ALLOWED | _POLICY_CLASSES
+
+
 class RefusedPickle(Exception):
     """A pickle names or calls something outside the allow-list."""
 
@@ -75,7 +93,7 @@ class _AllowListUnpickler(pickle._Unpickler):  # the Python unpickler: its REDUC
     dispatch = dict(pickle._Unpickler.dispatch)
 
     def find_class(self, module: str, name: str) -> Any:
-        if (module, name) not in ALLOWED:
+        if (module, name) not in allowed_names():
             raise RefusedPickle(f"{module}.{name}")
         obj = super().find_class(module, name)
         self._names[id(obj)] = (module, name)

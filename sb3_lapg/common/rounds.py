@@ -18,6 +18,7 @@ from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.train_mode import gradient_mode
 from sb3_lapg.common.user_warnings import find_user_stacklevel
+from sb3_lapg.limits import MAX_GRADIENT_NORM
 
 #: iterations with no upload at all after which a warning says the rule's threshold is too high
 SILENT_ITERATIONS_WARNING = 20
@@ -141,14 +142,31 @@ def log_entropy(logger: Logger, policy: BasePolicy, buffer: RolloutBuffer, learn
         logger.record(f"train/learner_{m}/entropy", float(entropy[:, learner_of == m].mean()))
 
 
+def bounded_direction(direction: th.Tensor, iteration: int) -> tuple[th.Tensor, float]:
+    """``direction`` scaled down to norm :data:`~sb3_lapg.limits.MAX_GRADIENT_NORM` when it is longer, so that the
+    optimizer's moments (Adam squares each entry) stay finite under any finite reward or upload; the factor is
+    returned (1.0: unchanged, the case of every ordinary run) and a longer one is warned about, never silent."""
+    norm = float(direction.double().norm())
+    if norm <= MAX_GRADIENT_NORM:
+        return direction, 1.0
+    factor = MAX_GRADIENT_NORM / norm
+    warnings.warn(f"iteration {iteration}: the aggregated gradient has norm {norm:.3g}, above "
+                  f"sb3_lapg.limits.MAX_GRADIENT_NORM = {MAX_GRADIENT_NORM:.0e} (rewards of a huge scale?): the step "
+                  f"takes it scaled by {factor:.3g}, so that θ and the optimizer's state stay finite",
+                  stacklevel=find_user_stacklevel())
+    return (direction.double() * factor).to(direction.dtype), factor
+
+
 def optimizer_step(policy: BasePolicy, direction: th.Tensor, iteration: int) -> float:
-    """One optimizer step along ``direction`` (a loss gradient); ‖θ^{k+1} − θ^k‖². A non-finite result is
-    undone (θ and the optimizer's state restored) and raised."""
+    """One optimizer step along ``direction`` (a loss gradient, :func:`bounded_direction` first); ‖θ^{k+1} − θ^k‖².
+    A step that is not finite, or that leaves the optimizer's state non-finite (Adam's second moment overflowing),
+    is undone (θ and the optimizer's state restored) and raised."""
     params = list(policy.parameters())
     before = th.nn.utils.parameters_to_vector(params).detach().clone()
     saved_state = {id(p): {key: (value.clone() if th.is_tensor(value) else value)
                            for key, value in policy.optimizer.state[p].items()} for p in params}
     policy.optimizer.zero_grad(set_to_none=True)
+    direction, _ = bounded_direction(direction, iteration)
     offset = 0
     for p in params:
         p.grad = direction[offset : offset + p.numel()].reshape(p.shape).to(p.dtype).clone()
@@ -163,10 +181,13 @@ def optimizer_step(policy: BasePolicy, direction: th.Tensor, iteration: int) -> 
     policy.optimizer.zero_grad(set_to_none=True)
     after = th.nn.utils.parameters_to_vector(params).detach()
     step_sq_norm = float("inf") if overflow else float(((after - before) ** 2).sum())
-    if not np.isfinite(step_sq_norm):
+    state_finite = all(bool(th.isfinite(value).all()) for p in params for value in policy.optimizer.state[p].values()
+                       if th.is_tensor(value) and value.is_floating_point())
+    if not np.isfinite(step_sq_norm) or not state_finite:
         with th.no_grad():
             th.nn.utils.vector_to_parameters(before, params)
         for p in params:
             policy.optimizer.state[p] = saved_state[id(p)]
-        raise NonFiniteError("step", iteration, detail="θ^{k+1} would not be finite (stepsize too large?)")
+        raise NonFiniteError("step", iteration, detail="θ^{k+1} would not be finite (stepsize too large?)"
+                             if not np.isfinite(step_sq_norm) else "the optimizer's state would overflow")
     return step_sq_norm

@@ -7,6 +7,7 @@ runs the controller and M learners in this one process, without torch.distribute
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -121,6 +122,19 @@ def _check_run_dir(config: RunConfig, overwrite: bool) -> None:
         os.remove(path)
 
 
+#: the run lock of this process's controller, released when the process exits
+_LOCKS = contextlib.ExitStack()
+
+
+def _locked(config: RunConfig) -> contextlib.AbstractContextManager[None]:
+    """``train``'s run lock (:func:`sb3_lapg.cli.run_lock`) on the log folder: two controllers or ``--simulate``
+    runs into one ``-f`` folder would splice traffic.csv, and ``--overwrite`` would delete a live run's files."""
+    from sb3_lapg.cli import run_lock
+
+    os.makedirs(config.logdir, exist_ok=True)
+    return run_lock(config.logdir)
+
+
 def _restarted() -> bool:
     """Whether torchrun restarted the workers after a failure (then the controller resumes on its own)."""
     return int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
@@ -150,8 +164,9 @@ def main(argv: list[str] | None = None) -> int:
             if launched:
                 raise ConfigError("--simulate runs everything in one process: do not launch it with torchrun")
             config = config_from_args(args, None)
-            _check_run_dir(config, args.overwrite)
-            return _simulate(config, MessageAuth(secret))
+            with _locked(config):  # a second run into this folder is refused, and --overwrite spares a live one
+                _check_run_dir(config, args.overwrite)
+                return _simulate(config, MessageAuth(secret))
         if not launched:
             raise ConfigError("not launched by torchrun (RANK/WORLD_SIZE unset): use torchrun --nproc-per-node "
                               "M+1 -m sb3_lapg.torchrun ..., or add --simulate")
@@ -165,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         th.set_num_threads(config.torch_threads)
         # built before the rendezvous, so a user mistake surfaces on every rank at once
         if rank == 0:
+            _LOCKS.enter_context(_locked(config))  # held until the controller exits (os._exit releases it)
             _check_run_dir(config, args.overwrite)
         role = open_controller(config) if rank == 0 else Learner(config, rank - 1)
     except (ConfigError, gym.error.Error, ValueError) as error:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,6 +12,7 @@ import torch as th
 from sb3_lapg.common.base_class import AggregatedPolicyGradient, Uploads
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.fileio import atomic_save
+from sb3_lapg.limits import MAX_UPLOAD_NORM_RATIO
 from sb3_lapg.torchrun.config import ConfigError, RunConfig
 from sb3_lapg.torchrun.factory import SpacesVecEnv, build_model, probe_spaces
 from sb3_lapg.torchrun.protocol import FLAG_CHECKPOINT, FLAG_FORCE_UPLOAD, Header, MessageError, Report
@@ -27,6 +29,8 @@ class IterationResult:
     :param missed: ``(M,)`` learners that did not answer in time (their lagged gradient was used).
     :param mean_return: mean over the learners that answered of their rollouts' mean return.
     :param step_sq_norm: ‖θ^{k+1} − θ^k‖².
+    :param refused: ``(M,)`` learners whose upload was refused as an outlier (:meth:`Controller.refuse_outliers`);
+        ``None``: none. They must resync: their own copy of ∇̂_m(θ̂_m) took the refused upload.
     """
 
     iteration: int
@@ -34,6 +38,7 @@ class IterationResult:
     missed: np.ndarray
     mean_return: float
     step_sq_norm: float
+    refused: np.ndarray | None = None
 
 
 class Controller:
@@ -145,6 +150,7 @@ class Controller:
         for learner, innovation in innovations.items():
             stacked[learner] = innovation
             uploaded[learner] = True
+        refused = self.refuse_outliers(header.iteration, uploaded, stacked)
         innovation_sq, threshold = np.full(n, np.nan), np.full(n, np.nan)
         for learner, report in reports.items():
             innovation_sq[learner], threshold[learner] = report.innovation_sq, report.threshold
@@ -158,11 +164,46 @@ class Controller:
                                    header.learning_rate)
         missed = np.ones(n, dtype=bool)
         missed[list(reports)] = False
-        return IterationResult(header.iteration, uploaded, missed, mean_return, done.step_sq_norm)
+        return IterationResult(header.iteration, uploaded, missed, mean_return, done.step_sq_norm, refused)
+
+    def refuse_outliers(self, iteration: int, uploaded: np.ndarray, stacked: th.Tensor) -> np.ndarray:
+        """Refuse (in place: not uploaded, innovation zeroed) every upload whose new gradient ∇̂_m(θ^k) would be
+        longer than :data:`~sb3_lapg.limits.MAX_UPLOAD_NORM_RATIO` times the median norm of the other learners'
+        gradients (those uploaded now, and the lagged ones of the rest): a learner that holds the secret but is
+        faulty cannot dominate the aggregate while fewer than half the learners are. Each refusal is named on
+        stderr and in the ledger (``refused_uploads``). Returns the mask of refused learners."""
+        n = self.config.n_learners
+        refused = np.zeros(n, dtype=bool)
+        if n < 2 or not uploaded.any():
+            return refused
+        lagged = self.model.lagged_gradients.to(stacked.dtype)
+        candidate = lagged.clone()
+        candidate[th.as_tensor(uploaded)] += stacked[th.as_tensor(uploaded)]
+        norms = candidate.double().norm(dim=1).cpu().numpy()
+        for m in np.flatnonzero(uploaded):
+            others = np.delete(norms, m)
+            median = float(np.median(others))
+            if median > 0 and not norms[m] <= MAX_UPLOAD_NORM_RATIO * median:
+                refused[m] = True
+        for m in np.flatnonzero(refused):
+            uploaded[m] = False
+            stacked[m] = 0.0
+            median = float(np.median(np.delete(norms, m)))
+            self.model.communication.refuse(iteration, int(m), float(norms[m]), median)
+            _say(f"learner {m} (rank {m + 1}) uploaded at iteration {iteration} a gradient of norm {norms[m]:.3g}, "
+                 f"more than {MAX_UPLOAD_NORM_RATIO:g} x the median {median:.3g} of the others: refused (its last "
+                 "accepted gradient stays in the aggregate; it resyncs)")
+        if refused.any():
+            self.model.logger.record("comm/refused_uploads", int(refused.sum()))
+        return refused
 
     def save(self, logdir: str) -> str:
         """Write ``logdir/checkpoint.zip`` atomically (a crash mid-write leaves the previous one)."""
         return atomic_save(self.model, os.path.join(logdir, CHECKPOINT))
+
+
+def _say(message: str) -> None:
+    print(f"sb3_lapg.torchrun: {message}", file=sys.stderr, flush=True)
 
 
 def _check_same_run(saved: dict[str, str] | None, current: dict[str, str], path: str) -> None:

@@ -299,7 +299,10 @@ class ControllerLoop:
         return Exchange(reports, innovations, self.transport.traffic.minus(before), critics)
 
     def iteration(self) -> IterationResult:
-        return controller_iteration(self.ctrl, self.log, self.config, self.exchange)
+        result = controller_iteration(self.ctrl, self.log, self.config, self.exchange)
+        for m in np.flatnonzero(result.refused if result.refused is not None else []):
+            self.channels[m].synced = False  # its copy of ∇̂_m(θ̂_m) took the refused upload: resync it
+        return result
 
     def run(self) -> None:
         """Iterate until the budget is spent, then STOP. A refused update (:class:`NonFiniteError`) stops the
@@ -605,6 +608,8 @@ def _simulate(config: RunConfig, record: bool, stop_after: int | None,
         while not ctrl.done and (stop_after is None or ctrl.iterations_done < stop_after):
             last = stop_after is not None and ctrl.iterations_done + 1 == stop_after
             results.append(controller_iteration(ctrl, log, config, links, checkpoint=last))
+            for m in np.flatnonzero(results[-1].refused if results[-1].refused is not None else []):
+                links.synced[m] = False  # as ControllerLoop: a learner whose upload was refused resyncs
     finally:
         log.close()
     return SimulationResult(ctrl, learners, results, links.traffic)
