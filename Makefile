@@ -18,7 +18,7 @@ MPE2_OLD := 1.1.1
 MPE2_TESTS := tests/test_cooperative_navigation.py tests/test_pettingzoo_api.py tests/test_agent_vec_env.py \
 	tests/test_multi_agent.py
 
-.PHONY: venv install install-test demo test lint docs bench clean lock test-latest test-lowest test-sb3 test-zoo
+.PHONY: venv install install-test demo test lint docs bench clean lock test-latest test-lowest test-sb3 test-zoo fuzz
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +42,10 @@ lint:
 
 docs:
 	$(BIN)/python -m sphinx -W --keep-going -q -b html docs docs/_build/html
+
+# hypothesis fuzzing of model files, YAML configs and torchrun messages: 10,000 cases (make test runs 300)
+fuzz: install-test
+	SB3_LAPG_FUZZ_EXAMPLES=10000 $(BIN)/python -m pytest -q -p no:cacheprovider tests/test_fuzz.py
 
 test: install-test lint
 	$(BIN)/python -m pytest -q

@@ -220,3 +220,54 @@ class ProgressLine(BaseCallback):
 __all__ = ["CommunicationCallback", "EveryIterations", "IterationCheckpoint", "IterationCheckpointCallback",
            "IterationEvalCallback", "IterationFrequencyWarning", "ProgressLine", "iteration_size", "iterations_between",
            "warn_below_iteration"]
+
+
+class CallbackError(ValueError):
+    """A callback named by a config failed (wrong keyword arguments surface only once it runs): one line."""
+
+
+class GuardedCallback(BaseCallback):
+    """Runs a config's callback ``inner``; an exception it raises becomes one :class:`CallbackError` line naming
+    ``where`` (the entry and the callback), not a traceback in the middle of training.
+
+    :param inner: the callback.
+    :param where: how messages name it (``"conf.yml: callback CheckpointCallback"``).
+    """
+
+    def __init__(self, inner: BaseCallback, where: str) -> None:
+        super().__init__(verbose=inner.verbose)
+        self.inner, self.where = inner, where
+
+    def _guard(self, hook: str, *args: Any) -> Any:
+        try:
+            return getattr(self.inner, hook)(*args)
+        except CallbackError:
+            raise
+        except Exception as error:  # noqa: BLE001 - whatever a user's callback raises, the run names it
+            text = " ".join(str(error).split())[:200] or type(error).__name__
+            raise CallbackError(f"{self.where} failed in {hook}: {type(error).__name__}: {text}") from None
+
+    def init_callback(self, model: BaseAlgorithm) -> None:
+        super().init_callback(model)
+        self._guard("init_callback", model)
+
+    def on_training_start(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        self._guard("on_training_start", locals_, globals_)
+
+    def on_rollout_start(self) -> None:
+        self._guard("on_rollout_start")
+
+    def on_step(self) -> bool:
+        return bool(self._guard("on_step"))
+
+    def on_rollout_end(self) -> None:
+        self._guard("on_rollout_end")
+
+    def on_training_end(self) -> None:
+        self._guard("on_training_end")
+
+    def update_locals(self, locals_: dict[str, Any]) -> None:
+        self._guard("update_locals", locals_)
+
+    def _on_step(self) -> bool:  # never called: on_step forwards to the inner callback
+        return True

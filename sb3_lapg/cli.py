@@ -28,6 +28,7 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -315,10 +316,19 @@ def run_all(specs: list[RunSpec], jobs: int) -> list[dict[str, Any]]:
         for i, spec in enumerate(specs, 1):
             report(i, train_run(spec))
         return results
-    with ProcessPoolExecutor(max_workers=min(jobs, len(specs))) as pool:
-        for i, result in enumerate(pool.map(train_run, specs), 1):
-            report(i, result)
+    try:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(specs))) as pool:
+            for i, result in enumerate(pool.map(train_run, specs), 1):
+                report(i, result)
+    except BrokenProcessPool:
+        raise RunCrashed(f"a training process of --jobs {jobs} died (killed by a signal, or out of memory) after "
+                         f"{len(results)} of {len(specs)} runs finished; their results and the others' last "
+                         "checkpoints are kept: continue with --resume (fewer --jobs if memory ran out)") from None
     return results
+
+
+class RunCrashed(RuntimeError):
+    """A worker process of ``--jobs`` died: one line, exit status 1."""
 
 
 # ------------------------------------------------------------------------------------------------ parser
@@ -411,6 +421,10 @@ def _unique_seeds(seeds: Sequence[int]) -> list[int]:
 def _specs(args: argparse.Namespace, algos: Sequence[str], conf_files: Sequence[str],
            estimators: Sequence[str | None]) -> list[RunSpec]:
     overrides = dict(parse_override(item) for item in args.hyperparams)
+    if "env_id" in overrides:  # the run folder is named after the entry: another env would train into its folder
+        raise ConfigError(f"-params env_id:{short(overrides['env_id'])} is refused: the run directory is named after "
+                          "the entry (--env); select another env with --env, or add an entry with env_id to the "
+                          "config")
     for flag, value, maximum in (("--checkpoint-freq", args.checkpoint_freq, None), ("--jobs", args.jobs, MAX_WORKERS),
                                  ("--torch-threads", args.torch_threads, MAX_WORKERS)):
         _check_flag(flag, value, 1, maximum)
@@ -523,6 +537,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(_os_error(error))
     except ImportError as error:  # an optional dependency (--progress needs tqdm and rich)
         return _fail(_one_line(error))
+    except RunCrashed as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; continue with --resume", file=sys.stderr)
         return EXIT_INTERRUPTED

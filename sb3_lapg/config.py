@@ -37,6 +37,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack, VecNormalize
 
+from sb3_lapg.callbacks import GuardedCallback
 from sb3_lapg.common.base_class import AggregatedPolicyGradient, baseline_kind
 from sb3_lapg.common.critics import resolve_critic_kwargs
 from sb3_lapg.distpg import DistPG
@@ -126,7 +127,10 @@ class NoAliasSafeLoader(yaml.SafeLoader):
 def safe_load(text: str, where: str) -> tuple[Any, yaml.Node | None]:
     """``text`` parsed with :class:`NoAliasSafeLoader`: ``(data, node)``; a :class:`ConfigError` naming
     ``where`` (and the line) if it is not valid YAML, uses aliases or nests too deeply."""
-    loader = NoAliasSafeLoader(text)
+    try:
+        loader = NoAliasSafeLoader(text)  # the reader checks the characters here already
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{where}: invalid YAML: {_one_line(getattr(error, 'problem', None) or error)}") from None
     try:
         node = loader.get_single_node()
         data = loader.construct_document(node) if node is not None else None
@@ -471,7 +475,12 @@ def check_hyperparam(key: str, value: Any) -> Any:
 
 
 def coerce_number(value: Any) -> Any:
-    """YAML 1.1 reads ``1e-3`` as a string; numbers written that way are meant as numbers."""
+    """YAML 1.1 reads ``1e-3`` as a string; numbers written that way are meant as numbers, at any depth
+    (``critic_kwargs: {learning_rate: 1e-3}`` too)."""
+    if isinstance(value, dict):
+        return {k: coerce_number(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [coerce_number(v) for v in value]
     if isinstance(value, str) and _FLOAT.match(value.strip()):
         number = float(value)
         return int(number) if number.is_integer() and "." not in value and "e" not in value.lower() else number
@@ -602,7 +611,8 @@ class ExperimentConfig(AlgoHyperparams):
                 env = fn(env, **kwargs)
                 if not isinstance(env, VecEnv):
                     raise TypeError(f"{fn.__qualname__} returned {type(env).__name__}, not a VecEnv")
-        except (ValueError, TypeError, AssertionError, gym.error.Error) as error:  # Gymnasium checks with assert
+        except (ValueError, TypeError, AssertionError, AttributeError, KeyError, IndexError,
+                gym.error.Error) as error:  # Gymnasium checks with assert; a wrapper's wrong argument raises anything
             raise ConfigError(f"{self.source}: {key}: {_one_line(error) or type(error).__name__}") from None
         return env
 
@@ -611,7 +621,7 @@ class ExperimentConfig(AlgoHyperparams):
         out = []
         for cls, kwargs in self.callbacks:
             try:
-                out.append(cls(**kwargs))
+                out.append(GuardedCallback(cls(**kwargs), f"{self.source}: callback {cls.__qualname__}"))
             except (ValueError, TypeError) as error:
                 raise ConfigError(f"{self.source}: callback {cls.__qualname__}: {_one_line(error)}") from None
         return out

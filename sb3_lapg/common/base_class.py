@@ -47,7 +47,7 @@ from sb3_lapg.common.rules import CommunicationRule, Decision
 from sb3_lapg.common.sizes import check_model_size, estimate_bytes
 from sb3_lapg.common.train_mode import check_train_mode_layers, update_running_statistics
 from sb3_lapg.common.user_warnings import find_user_stacklevel
-from sb3_lapg.limits import MAX_LEARNERS, MAX_N_STEPS, MAX_SUB_ENVS
+from sb3_lapg.limits import MAX_HISTORY, MAX_LEARNERS, MAX_N_STEPS, MAX_SUB_ENVS
 from sb3_lapg.validation import check_choice, check_int, check_real
 
 SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
@@ -97,6 +97,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         if not callable(learning_rate):
             check_real("learning_rate", learning_rate, low=0.0, low_open=True)
         check_int("n_steps", n_steps, minimum=1, maximum=MAX_N_STEPS)
+        check_int("stats_window_size", stats_window_size, minimum=1, maximum=MAX_HISTORY)
         check_real("gamma", gamma, low=0.0, high=1.0, low_open=True)
         check_choice("estimator", estimator, ESTIMATORS)
         baseline_kind(baseline)

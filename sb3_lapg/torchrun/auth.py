@@ -78,6 +78,29 @@ class MessageAuth:
     def enabled(self) -> bool:
         return self._key is not None
 
+    def proof(self) -> bytes:
+        """What the controller publishes in the rendezvous store so that a learner can tell, before any message,
+        whether it holds the same secret: ``b"none"`` without one, else an HMAC of a fixed text (of its own domain,
+        so it is no message's tag)."""
+        if self._key is None:
+            return b"none"
+        return b"hmac:" + hmac.new(self._key, _DOMAIN + b"/secret-check", hashlib.sha256).hexdigest().encode()
+
+    def mismatch(self, controllers: bytes) -> str | None:
+        """Why this learner cannot talk to a controller that published ``controllers`` (:meth:`proof`); ``None``:
+        it can."""
+        mine = self.proof()
+        if hmac.compare_digest(mine, controllers):
+            return None
+        if controllers == b"none":
+            return (f"the controller runs without a secret but this learner has one (--secret-file or "
+                    f"${SECRET_ENV}): start every rank with the same secret, or none")
+        if mine == b"none":
+            return (f"the controller authenticates messages with a secret but this learner has none: pass the same "
+                    f"--secret-file or ${SECRET_ENV} to every rank")
+        return "this learner's secret differs from the controller's: pass the same --secret-file or " \
+               f"${SECRET_ENV} to every rank"
+
     @property
     def overhead(self) -> int:
         """Extra bytes per message."""

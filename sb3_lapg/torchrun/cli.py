@@ -222,8 +222,13 @@ def _group_timeout_s(config: RunConfig) -> float:
     return max(1800.0, 2 * config.controller_timeout_s)
 
 
+#: the rendezvous store key where the controller publishes :meth:`MessageAuth.proof`
+SECRET_CHECK_KEY = "sb3_lapg/secret_check"
+
+
 def _run_controller(config: RunConfig, controller: Controller, auth: MessageAuth) -> int:
     store = join_process_group(0, _group_timeout_s(config))
+    store.set(SECRET_CHECK_KEY, auth.proof())  # before any message: a learner with another secret stops at once
     link = LinkModel.from_flags(config.link_latency_ms, config.link_bandwidth_mbps)
     log = RunLog(config.logdir, controller.iterations_done, logger_formats(config))
     controller.model.set_logger(log.logger)
@@ -242,11 +247,19 @@ def _run_controller(config: RunConfig, controller: Controller, auth: MessageAuth
 
 def _run_learner(config: RunConfig, step: Learner, rank: int, auth: MessageAuth) -> int:
     store = join_process_group(rank, _group_timeout_s(config))
+    mismatch = auth.mismatch(store.get(SECRET_CHECK_KEY))  # waits for the controller to publish it
+    if mismatch is not None:  # else its first message would be refused, or gloo would abort on a size mismatch
+        print(f"{PROG}: learner {rank - 1} (rank {rank}): error: {mismatch}", file=sys.stderr, flush=True)
+        _exit_now(1)
     try:
         code = LearnerLoop(config, step, CountingTransport(rank), step.rule_size, auth, store).run()
     except LearnerExit as stop:
         print(f"{PROG}: {stop.message}", file=sys.stderr, flush=True)
         code = stop.code
+    except NonFiniteError as error:  # e.g. a NaN reward of its env: nothing was sent; the controller goes on without it
+        print(f"{PROG}: learner {rank - 1} (rank {rank}): error: {_first_line(error)}; this learner stops, the "
+              "controller goes on with its last uploaded gradient", file=sys.stderr, flush=True)
+        code = 1
     _exit_now(code)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import os
 import sys
 from dataclasses import dataclass
@@ -206,10 +207,23 @@ def _say(message: str) -> None:
     print(f"sb3_lapg.torchrun: {message}", file=sys.stderr, flush=True)
 
 
+def _same_value(saved: str | None, current: str) -> bool:
+    """Two fingerprint fields (reprs) agree: equal text, or equal values once read back (``-params`` given in
+    another order make dicts of another order, the same hyper-parameters)."""
+    if saved == current:
+        return True
+    if not isinstance(saved, str):
+        return False
+    try:
+        return bool(ast.literal_eval(saved) == ast.literal_eval(current))
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):  # e.g. a class's repr
+        return False
+
+
 def _check_same_run(saved: dict[str, str] | None, current: dict[str, str], path: str) -> None:
     if saved is None:
         raise ConfigError(f"--resume: {path!r} was not written by sb3_lapg.torchrun (no run fingerprint)")
     for key, value in current.items():
-        if saved.get(key) != value:
+        if not _same_value(saved.get(key), value):
             raise ConfigError(f"--resume: {key}={value} differs from the checkpoint's {key}={saved.get(key)}; "
                               "a resumed run needs the same algorithm, env, learners, seed and hyper-parameters")
