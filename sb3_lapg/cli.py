@@ -36,7 +36,7 @@ import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
-from sb3_lapg.callbacks import CommunicationCallback, IterationCheckpoint, ProgressLine
+from sb3_lapg.callbacks import CommunicationCallback, GuardedCallback, IterationCheckpoint, ProgressLine
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
 from sb3_lapg.common.ledger import CSV_FIELDS
 from sb3_lapg.config import (
@@ -268,7 +268,9 @@ def _train(spec: RunSpec, experiment: ExperimentConfig, env: Any, label: str, re
     if spec.log_every:
         scaled = read_scaled(config_path)
         callbacks.append(ProgressLine(label, total, spec.log_every, "scaled return" if scaled else "return"))
-    callbacks += experiment.make_callbacks()
+    # a config's callback that fails (wrong keyword types surface only once it runs) is one line naming it
+    callbacks += [GuardedCallback(cb, f"{experiment.source}: callback {type(cb).__qualname__}")
+                  for cb in experiment.make_callbacks()]
     remaining = n_timesteps - model.num_timesteps
     start = time.time()
     if remaining > 0:

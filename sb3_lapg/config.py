@@ -37,7 +37,6 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack, VecNormalize
 
-from sb3_lapg.callbacks import GuardedCallback
 from sb3_lapg.common.base_class import AggregatedPolicyGradient, baseline_kind
 from sb3_lapg.common.critics import resolve_critic_kwargs
 from sb3_lapg.distpg import DistPG
@@ -621,7 +620,7 @@ class ExperimentConfig(AlgoHyperparams):
         out = []
         for cls, kwargs in self.callbacks:
             try:
-                out.append(GuardedCallback(cls(**kwargs), f"{self.source}: callback {cls.__qualname__}"))
+                out.append(cls(**kwargs))
             except (ValueError, TypeError) as error:
                 raise ConfigError(f"{self.source}: callback {cls.__qualname__}: {_one_line(error)}") from None
         return out
@@ -703,9 +702,10 @@ def build_experiment(config: ConfigFile, name: str, algo: str, overrides: dict[s
     lr = hyperparams.get("learning_rate")
     if isinstance(lr, str):
         match = re.fullmatch(r"lin_([0-9.eE+-]+)", lr)
-        if match is None or not _FLOAT.match(match.group(1)) or not math.isfinite(float(match.group(1))):
-            raise ConfigError(f"{at('learning_rate')}: learning_rate={short(lr)} is invalid: a number or "
-                              "'lin_<number>'")
+        if match is None or not _FLOAT.match(match.group(1)) or not math.isfinite(float(match.group(1))) or \
+                float(match.group(1)) <= 0:  # lin_0 would be a learning rate of 0 throughout: nothing learns
+            raise ConfigError(f"{at('learning_rate')}: learning_rate={short(lr)} is invalid: a number > 0 or "
+                              "'lin_<number > 0>'")
         hyperparams["learning_rate"] = LinearSchedule(float(match.group(1)))
     for key, value in hyperparams.items():
         try:

@@ -296,14 +296,17 @@ def test_stats_window_size_minus_1_is_refused_by_name(tmp_path: Path, capsys) ->
     assert "stats_window_size=-1" in one_line(capsys)
 
 
-@pytest.mark.parametrize("value", ["lin_0", '"dict(net_arch=lin_0)"'])
-def test_net_arch_given_as_lin_0_is_refused(value: str, tmp_path: Path, capsys) -> None:
-    extra = f"  policy_kwargs: {{net_arch: {value}}}\n" if "dict" not in value else f"  policy_kwargs: {value}\n"
+@pytest.mark.parametrize("extra", ["  policy_kwargs: {net_arch: lin_0}\n", '  policy_kwargs: "dict(net_arch=lin_0)"\n',
+                                   "  learning_rate: lin_0\n", "  learning_rate: lin_-1\n"])
+def test_net_arch_given_as_lin_0_is_refused(extra: str, tmp_path: Path, capsys) -> None:
+    """``lin_0`` (RL Zoo's linear schedule from 0) is refused as a net_arch and as a learning rate, which would be 0
+    throughout: a run that learns nothing and exits 0."""
     path = tmp_path / "c.yml"
-    path.write_text(BASE.replace("  policy_kwargs: {net_arch: [8]}\n", "") + extra)
+    key = extra.split(":")[0].strip()
+    path.write_text("".join(line + "\n" for line in BASE.splitlines() if not line.strip().startswith(key)) + extra)
     assert train_main(["train", "--algo", "lapg", "--env", ENTRY, "-conf", str(path), "-f", str(tmp_path / "l"),
                        "--log-every", "0"]) == 2
-    assert "lin_0" in one_line(capsys)
+    assert "lin_" in one_line(capsys)
 
 
 def test_overriding_env_id_would_train_into_the_wrong_folder_and_is_refused(tmp_path: Path, capsys) -> None:

@@ -121,6 +121,13 @@ def test_files_of_earlier_releases_load_without_trusted(path: str) -> None:
     assert model.communication.n_iterations > 0
 
 
+def test_the_classes_a_config_may_name_are_those_a_file_may_name() -> None:
+    from sb3_lapg.common.model_file import POLICY_KWARGS_CLASSES
+    from sb3_lapg.config import ACTIVATIONS, OPTIMIZERS
+
+    assert set(POLICY_KWARGS_CLASSES) == {*ACTIVATIONS.values(), *OPTIMIZERS.values()}
+
+
 def test_the_allow_list_names_no_callable_that_runs_code() -> None:
     """What a pickle may name: classes of data and numpy's reconstructors; no builtin that evaluates, imports,
     opens or runs anything."""

@@ -67,20 +67,22 @@ CALLABLE: frozenset[tuple[str, str]] = frozenset(
 )
 
 
+#: the classes ``policy_kwargs`` may hold, as class references (a pickle can name them, never call them): the
+#: activations and optimizers a config may name (sb3_lapg.config.ACTIVATIONS and OPTIMIZERS, kept equal by
+#: tests/test_safe_loading.py) and SB3's feature extractors
+POLICY_KWARGS_CLASSES: tuple[type, ...] = (
+    th.nn.ReLU, th.nn.Tanh, th.nn.ELU, th.nn.LeakyReLU, th.nn.GELU, th.nn.SiLU, th.nn.SELU, th.nn.Sigmoid,
+    th.nn.Softplus, th.optim.SGD, th.optim.Adam, th.optim.AdamW, th.optim.RMSprop)
 _POLICY_CLASSES: set[tuple[str, str]] = set()
 
 
 def allowed_names() -> frozenset[tuple[str, str]]:
-    """:data:`ALLOWED` and the classes ``policy_kwargs`` may hold: the activations and optimizers a config may
-    name (:data:`sb3_lapg.config.ACTIVATIONS`, :data:`~sb3_lapg.config.OPTIMIZERS`) and SB3's feature
-    extractors, as class references (a pickle can name them, never call them)."""
+    """:data:`ALLOWED`, :data:`POLICY_KWARGS_CLASSES` and SB3's feature extractors."""
     if not _POLICY_CLASSES:
         from stable_baselines3.common import torch_layers
 
-        from sb3_lapg.config import ACTIVATIONS, OPTIMIZERS  # imported here: the config module imports the models
-
-        classes = [*ACTIVATIONS.values(), *OPTIMIZERS.values(), torch_layers.FlattenExtractor,
-                   torch_layers.NatureCNN, torch_layers.CombinedExtractor]
+        classes = [*POLICY_KWARGS_CLASSES, torch_layers.FlattenExtractor, torch_layers.NatureCNN,
+                   torch_layers.CombinedExtractor]
         _POLICY_CLASSES.update((c.__module__, c.__qualname__) for c in classes)
     return ALLOWED | _POLICY_CLASSES
 
@@ -247,6 +249,7 @@ def _expected_types() -> dict[str, tuple[Any, str]]:
             "communication": (instance(CommunicationLedger), "a communication ledger"),
             "layout": (instance(LearnerLayout), "a learner layout"),
             "lr_schedule": (instance(FloatSchedule, ConstantSchedule, LinearSchedule), "a schedule"),
+            "learning_rate": (instance(FloatSchedule, ConstantSchedule, LinearSchedule), "a schedule"),
             "ep_info_buffer": (instance(deque), "a deque"), "ep_success_buffer": (instance(deque), "a deque"),
             "_last_obs": (instance(np.ndarray, dict), "an array"),
             "_last_episode_starts": (instance(np.ndarray), "an array")}
@@ -287,8 +290,8 @@ def _check_plain_fields(data: dict[str, Any], name: str) -> None:
         raise ValueError(f"{name}: n_steps * n_envs = {data['n_steps'] * data['n_envs']} rollout rows, more than "
                          f"the limit of {limits.MAX_ROLLOUT_ROWS}; the file is corrupt")
     for field, (low, high) in REAL_FIELDS.items():
-        if field not in data:
-            continue
+        if field not in data or isinstance(data[field], dict) and ":serialized:" in data[field]:
+            continue  # a schedule object as learning_rate: rebuilt, and its type checked, below
         value = data[field]
         if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or \
                 (high is not math.inf and not math.isfinite(value)) or (low is not None and value < low) or \
