@@ -506,8 +506,12 @@ def test_load_invalid_object(tmp_path):
     # Replace with the corrupted file
     # probably doesn't work on windows
     os.system(f"cd {tmp_path}; zip ppo_pendulum.zip data")
-    with pytest.warns(UserWarning, match=r"custom_objects"):
+    # sb3-lapg: an entry that needs code (a lambda) is refused by default; trusted=True is SB3's behaviour
+    # (docs/security.md)
+    with pytest.raises(ValueError, match=r"data\['learning_rate'\] needs unpickling .*trusted=True"):
         LAPG.load(path)
+    with pytest.warns(UserWarning, match=r"custom_objects"):
+        LAPG.load(path, trusted=True)
     # Load with custom object, no warnings
     with warnings.catch_warnings(record=True) as record:
         LAPG.load(path, custom_objects=dict(learning_rate=lambda _: 1.0))
