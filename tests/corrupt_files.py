@@ -204,8 +204,8 @@ KINDS: dict[str, Kind] = {
         {":serialized:": base64.b64encode(b"\x80\x05garbage").decode()})), r"data\['rule'\] is a corrupt pickle"),
     "serialized_truncated": Kind(edit_data(lambda d: d["rule"].update(
         {":serialized:": d["rule"][":serialized:"][:40]})), r"data\['rule'\]"),
-    "pickle_runs_code": Kind(marker_entry("lr_schedule"), r"data\['lr_schedule'\] needs unpickling (builtins|io).open.*"
-                                                          "trusted=True"),
+    "pickle_runs_code": Kind(marker_entry("learning_rate"),
+                             r"data\['learning_rate'\] needs unpickling (builtins|io).open.*trusted=True"),
     "pickle_names_os_system": Kind(edit_data(lambda d: d.update({"policy_class": {":serialized:": base64.b64encode(
         b"\x80\x04\x95\x0f\x00\x00\x00\x00\x00\x00\x00\x8c\x02os\x8c\x06system\x93.").decode()}})),
         r"data\['policy_class'\] needs unpickling os.system"),
@@ -218,7 +218,7 @@ KINDS: dict[str, Kind] = {
                                     "observation_space"),
     "ledger_for_other_parameters": Kind(edit_object("communication", _ledger_n_params), "communication"),
     "ledger_inconsistent": Kind(edit_object("communication", _ledger_timesteps), "communication"),
-    "schedule_replaced_by_rule": Kind(edit_data(lambda d: d.update({"lr_schedule": d["rule"]})), "lr_schedule"),
+    "schedule_replaced_by_rule": Kind(edit_data(lambda d: d.update({"learning_rate": d["rule"]})), "learning_rate"),
     # plain fields: counters, sizes, reals, the rule's hyper-parameters
     "num_timesteps_negative": Kind(set_data(num_timesteps=-1000), "num_timesteps=-1000"),
     "num_timesteps_text": Kind(set_data(num_timesteps="abc"), "num_timesteps='abc'"),

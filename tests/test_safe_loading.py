@@ -34,7 +34,7 @@ def good(corrupt) -> Path:
     return next(iter(corrupt.values())).parent / "good.zip"
 
 
-def crafted(source: Path, target: Path, marker: Path, key: str = "lr_schedule") -> Path:
+def crafted(source: Path, target: Path, marker: Path, key: str = "learning_rate") -> Path:
     """``source`` with ``data[key]`` replaced by a pickle that creates ``marker`` when unpickled."""
     with zipfile.ZipFile(source) as archive:
         members = {name: archive.read(name) for name in archive.namelist()}
@@ -49,7 +49,7 @@ def crafted(source: Path, target: Path, marker: Path, key: str = "lr_schedule") 
 
 
 # ---------------------------------------------------------------------------------------- item 1: safe loading
-@pytest.mark.parametrize("key", ["lr_schedule", "policy_class", "rule", "observation_space"])
+@pytest.mark.parametrize("key", ["learning_rate", "policy_class", "rule", "observation_space", "communication"])
 @pytest.mark.parametrize("model_class", [LAPG, DistPG])
 def test_crafted_pickle_in_model_zip_writes_no_marker(model_class, key: str, tmp_path: Path) -> None:
     source = make_good_file(tmp_path / "good.zip", algo=model_class.__name__.lower())

@@ -203,6 +203,9 @@ def read_safely(path: Any, custom_objects: dict[str, Any] | None = None) -> dict
     for key, item in data.items():
         if key in custom_objects:
             continue
+        if key in REBUILT_ON_LOAD:  # never read: SB3's _setup_model makes it again from learning_rate
+            rebuilt[key] = None
+            continue
         if isinstance(item, dict) and ":serialized:" in item:
             rebuilt[key] = _rebuild(item, key, name)
     for key, what in REQUIRED.items():
@@ -214,6 +217,8 @@ def read_safely(path: Any, custom_objects: dict[str, Any] | None = None) -> dict
     return {**rebuilt, **custom_objects}
 
 
+#: entries SB3 rebuilds on load whatever the file holds (``lr_schedule`` from ``learning_rate``): not unpickled
+REBUILT_ON_LOAD = frozenset({"lr_schedule"})
 #: the entries every file of this package has (a trained model without its rule or ledger cannot be resumed)
 REQUIRED = {"policy_class": "policy class", "observation_space": "observation space",
             "action_space": "action space", "rule": "communication rule", "communication": "communication ledger"}
