@@ -168,7 +168,8 @@ def read_safely(path: Any, custom_objects: dict[str, Any] | None = None) -> dict
     except FileNotFoundError:
         raise
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as error:
-        raise ValueError(f"{name} is not a model file (not a zip archive, or truncated: {error})") from None
+        # "wasn't a zip-file": SB3's own words for it, which users' code may match
+        raise ValueError(f"{name} is not a model file: it wasn't a zip-file, or is truncated ({error})") from None
     with archive:
         infos = archive.infolist()
         for info in infos:

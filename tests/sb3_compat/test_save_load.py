@@ -551,7 +551,8 @@ def test_cast_lr_schedule(tmp_path):
     assert type(model.lr_schedule(1.0)) is float
     assert np.allclose(model.lr_schedule(0.5), 0.5 * np.sin(1.0))
     model.save(tmp_path / "ppo.zip")
-    model = LAPG.load(tmp_path / "ppo.zip")
+    # sb3-lapg: a lambda learning_rate needs unpickling code: trusted=True (docs/security.md)
+    model = LAPG.load(tmp_path / "ppo.zip", trusted=True)
     assert type(model.lr_schedule(1.0)) is float
     assert np.allclose(model.lr_schedule(0.5), 0.5 * np.sin(1.0))
 
@@ -582,7 +583,10 @@ def test_save_load_backward_compatible(tmp_path, model_class):
 
     model.save(tmp_path / "test_schedule_safe.zip")
 
-    model = model_class.load(tmp_path / "test_schedule_safe.zip", env=env)
+    # sb3-lapg: a lambda learning_rate needs unpickling code: refused by default, loaded with trusted=True
+    with pytest.raises(ValueError, match="trusted=True"):
+        model_class.load(tmp_path / "test_schedule_safe.zip", env=env)
+    model = model_class.load(tmp_path / "test_schedule_safe.zip", env=env, trusted=True)
 
     assert model.learning_rate(0) == 0.001
     assert model.learning_rate.__name__ == "<lambda>"
