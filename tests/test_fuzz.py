@@ -36,8 +36,16 @@ SHARE = {"model": 0.4, "yaml": 0.3, "message": 0.3}
 CASE_TIMEOUT_S = 60
 
 
+#: cases run per target (checked after each target: the documented count is the count run)
+RAN: dict[str, int] = {"model": 0, "yaml": 0, "message": 0}
+
+
+def examples(target: str) -> int:
+    return max(1, int(TOTAL * SHARE[target]))
+
+
 def fuzz_settings(target: str):
-    return settings(max_examples=max(1, int(TOTAL * SHARE[target])), deadline=None, derandomize=TOTAL <= 300,
+    return settings(max_examples=examples(target), deadline=None, derandomize=TOTAL <= 300,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                            HealthCheck.function_scoped_fixture], database=None)
 
@@ -115,6 +123,7 @@ def test_fuzz_model_zip_members_load_or_fail_with_a_value_error(members, tmp_pat
     @fuzz_settings("model")
     @given(st.data())
     def case(data) -> None:
+        RAN["model"] += 1
         name, raw = data.draw(mutated_member(members))
         path = folder / "case.zip"
         with zipfile.ZipFile(path, "w") as archive:
@@ -136,6 +145,7 @@ def test_fuzz_model_zip_members_load_or_fail_with_a_value_error(members, tmp_pat
         assert bool(th.isfinite(model.parameter_vector()).all())  # what loads is usable
 
     case()
+    assert RAN["model"] >= examples("model")
 
 
 # ------------------------------------------------------------------------------------------ YAML configs
@@ -181,6 +191,7 @@ def test_fuzz_yaml_configs_load_or_fail_with_a_config_error(tmp_path_factory) ->
     @fuzz_settings("yaml")
     @given(mutated_yaml(), st.sampled_from(["lapg", "distpg"]))
     def case(text: str, algo: str) -> None:
+        RAN["yaml"] += 1
         path.write_bytes(text.encode("utf-8", errors="surrogatepass"))
         with no_hang(), warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -190,6 +201,7 @@ def test_fuzz_yaml_configs_load_or_fail_with_a_config_error(tmp_path_factory) ->
                 assert isinstance(error, ConfigError) or "\n" not in str(error), str(error)
 
     case()
+    assert RAN["yaml"] >= examples("yaml")
 
 
 # ------------------------------------------------------------------------------------------ protocol messages
@@ -222,6 +234,7 @@ def test_fuzz_protocol_messages_open_or_fail_with_a_message_error() -> None:
     @fuzz_settings("message")
     @given(st.booleans(), st.sampled_from(["header", "report", "payload", "local_state"]), st.data())
     def case(secret: bool, kind: str, data) -> None:
+        RAN["message"] += 1
         wire = wires(secret)
         raw = bytearray(valid_messages(wire)[kind].numpy().tobytes())
         how = data.draw(st.sampled_from(["flip", "truncate", "extend", "floats"]))
@@ -248,6 +261,7 @@ def test_fuzz_protocol_messages_open_or_fail_with_a_message_error() -> None:
             assert bool(th.isfinite(opened).all())
 
     case()
+    assert RAN["message"] >= examples("message")
 
 
 def test_fuzz_targets_share_the_total() -> None:
