@@ -28,6 +28,7 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,7 +36,7 @@ import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
-from sb3_lapg.callbacks import CommunicationCallback, IterationCheckpoint, ProgressLine
+from sb3_lapg.callbacks import CommunicationCallback, GuardedCallback, IterationCheckpoint, ProgressLine
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
 from sb3_lapg.common.ledger import CSV_FIELDS
 from sb3_lapg.config import (
@@ -48,7 +49,7 @@ from sb3_lapg.config import (
     parse_override,
     safe_load,
 )
-from sb3_lapg.fileio import atomic_save, atomic_write
+from sb3_lapg.fileio import atomic_save, atomic_write, remove_stale_partials
 from sb3_lapg.frontend import EXIT_INTERRUPTED, EXIT_USAGE, OneLineParser
 from sb3_lapg.report import CSV_NAME, TRIGGER_NAME, read_scaled
 from sb3_lapg.resources import packaged_config
@@ -90,6 +91,8 @@ class RunSpec:
     :param verbose: SB3 verbosity.
     :param device: torch device.
     :param torch_threads: ``torch.set_num_threads``.
+    :param trust_file: ``--resume`` unpickles the checkpoint as SB3 does (``trusted=True``), for a file that needs
+        it and comes from a source you trust (see docs/security.md).
     """
 
     conf_file: str
@@ -109,6 +112,7 @@ class RunSpec:
     verbose: int = 0
     device: str = "cpu"
     torch_threads: int = 1
+    trust_file: bool = False
 
     def experiment(self) -> ExperimentConfig:
         overrides = dict(self.overrides)
@@ -156,6 +160,7 @@ def run_lock(run_dir: str) -> Iterator[None]:
                               "end, or use another -f/--seed") from None
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
+        remove_stale_partials(run_dir)  # half-written files of a run that was killed: nobody else writes here now
         yield
     finally:
         os.close(fd)  # closing the descriptor releases the lock
@@ -251,7 +256,8 @@ def _train(spec: RunSpec, experiment: ExperimentConfig, env: Any, label: str, re
     if resumed:
         saved = [p for p in (ckpt_path, model_path) if os.path.exists(p)]
         latest = max(saved, key=os.path.getmtime)  # a finished run given a larger budget continues its model
-        model = experiment.algo_class.load(latest, env=env, device=spec.device, tensorboard_log=spec.tensorboard_log)
+        model = experiment.algo_class.load(latest, env=env, device=spec.device, tensorboard_log=spec.tensorboard_log,
+                                           trusted=spec.trust_file)
         model.set_random_seed(spec.seed + 1 + model.communication.n_iterations)
         rewrite_csv(csv_path, model)
     else:
@@ -265,7 +271,9 @@ def _train(spec: RunSpec, experiment: ExperimentConfig, env: Any, label: str, re
     if spec.log_every:
         scaled = read_scaled(config_path)
         callbacks.append(ProgressLine(label, total, spec.log_every, "scaled return" if scaled else "return"))
-    callbacks += experiment.make_callbacks()
+    # a config's callback that fails (wrong keyword types surface only once it runs) is one line naming it
+    callbacks += [GuardedCallback(cb, f"{experiment.source}: callback {type(cb).__qualname__}")
+                  for cb in experiment.make_callbacks()]
     remaining = n_timesteps - model.num_timesteps
     start = time.time()
     if remaining > 0:
@@ -313,10 +321,19 @@ def run_all(specs: list[RunSpec], jobs: int) -> list[dict[str, Any]]:
         for i, spec in enumerate(specs, 1):
             report(i, train_run(spec))
         return results
-    with ProcessPoolExecutor(max_workers=min(jobs, len(specs))) as pool:
-        for i, result in enumerate(pool.map(train_run, specs), 1):
-            report(i, result)
+    try:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(specs))) as pool:
+            for i, result in enumerate(pool.map(train_run, specs), 1):
+                report(i, result)
+    except BrokenProcessPool:
+        raise RunCrashed(f"a training process of --jobs {jobs} died (killed by a signal, or out of memory) after "
+                         f"{len(results)} of {len(specs)} runs finished; their results and the others' last "
+                         "checkpoints are kept: continue with --resume (fewer --jobs if memory ran out)") from None
     return results
+
+
+class RunCrashed(RuntimeError):
+    """A worker process of ``--jobs`` died: one line, exit status 1."""
 
 
 # ------------------------------------------------------------------------------------------------ parser
@@ -333,6 +350,8 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-freq", type=int, default=10, help="iterations between checkpoints")
     parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint; skip finished runs")
     parser.add_argument("--overwrite", action="store_true", help="discard existing results of these runs")
+    parser.add_argument("--trust-file", action="store_true",
+                        help="--resume: unpickle the checkpoint as SB3 does; only for files from a trusted source")
     parser.add_argument("--jobs", type=int, default=1, help="runs trained in parallel processes (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--torch-threads", type=int, default=1, help="torch threads per run (default 1)")
@@ -414,6 +433,10 @@ def _unique_seeds(seeds: Sequence[int]) -> list[int]:
 def _specs(args: argparse.Namespace, algos: Sequence[str], conf_files: Sequence[str],
            estimators: Sequence[str | None]) -> list[RunSpec]:
     overrides = dict(parse_override(item) for item in args.hyperparams)
+    if "env_id" in overrides:  # the run folder is named after the entry: another env would train into its folder
+        raise ConfigError(f"-params env_id:{short(overrides['env_id'])} is refused: the run directory is named after "
+                          "the entry (--env); select another env with --env, or add an entry with env_id to the "
+                          "config")
     for flag, value, maximum in (("--checkpoint-freq", args.checkpoint_freq, None), ("--jobs", args.jobs, MAX_WORKERS),
                                  ("--torch-threads", args.torch_threads, MAX_WORKERS)):
         _check_flag(flag, value, 1, maximum)
@@ -432,7 +455,7 @@ def _specs(args: argparse.Namespace, algos: Sequence[str], conf_files: Sequence[
                                tensorboard_log=args.tensorboard_log, checkpoint_freq=args.checkpoint_freq,
                                resume=args.resume, overwrite=args.overwrite, progress=args.progress,
                                log_every=max(0, args.log_every), verbose=args.verbose, device=args.device,
-                               torch_threads=args.torch_threads)
+                               torch_threads=args.torch_threads, trust_file=args.trust_file)
                 run_dir = spec.run_dir(spec.experiment())  # validates every config before the first run starts
                 if run_dir in specs:
                     print(f"{PROG}: note: {algo} {estimator or 'default estimator'} seed {seed} is already "
@@ -537,6 +560,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(_os_error(error))
     except ImportError as error:  # an optional dependency (--progress needs tqdm and rich)
         return _fail(_one_line(error))
+    except RunCrashed as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; continue with --resume", file=sys.stderr)
         return EXIT_INTERRUPTED

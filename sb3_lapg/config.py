@@ -51,6 +51,7 @@ from sb3_lapg.limits import (
     MAX_N_STEPS,
     MAX_N_TIMESTEPS,
     MAX_ROLLOUT_ROWS,
+    MAX_YAML_NODES,
 )
 from sb3_lapg.limits import MAX_LEARNERS as MAX_N_ENVS  # size caps (docs/configs.md), each defined once there
 from sb3_lapg.validation import check_bool, check_int, check_real, short
@@ -114,6 +115,10 @@ class NoAliasSafeLoader(yaml.SafeLoader):
     (a "billion laughs" file) expand to gigabytes once constructed, and a config file has no need for them."""
 
     def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        self._n_nodes = getattr(self, "_n_nodes", 0) + 1
+        if self._n_nodes > MAX_YAML_NODES:  # a long flat list costs seconds and hundreds of MB per MiB
+            raise yaml.composer.ComposerError(None, None, f"more than {MAX_YAML_NODES} YAML nodes (keys, values, "
+                                              "list items): the cap of a config", self.peek_event().start_mark)
         event = self.peek_event()
         if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
             raise yaml.composer.ComposerError(None, None, "anchors and aliases (&name, *name, <<: *name) are not "
@@ -124,7 +129,10 @@ class NoAliasSafeLoader(yaml.SafeLoader):
 def safe_load(text: str, where: str) -> tuple[Any, yaml.Node | None]:
     """``text`` parsed with :class:`NoAliasSafeLoader`: ``(data, node)``; a :class:`ConfigError` naming
     ``where`` (and the line) if it is not valid YAML, uses aliases or nests too deeply."""
-    loader = NoAliasSafeLoader(text)
+    try:
+        loader = NoAliasSafeLoader(text)  # the reader checks the characters here already
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{where}: invalid YAML: {_one_line(getattr(error, 'problem', None) or error)}") from None
     try:
         node = loader.get_single_node()
         data = loader.construct_document(node) if node is not None else None
@@ -469,7 +477,12 @@ def check_hyperparam(key: str, value: Any) -> Any:
 
 
 def coerce_number(value: Any) -> Any:
-    """YAML 1.1 reads ``1e-3`` as a string; numbers written that way are meant as numbers."""
+    """YAML 1.1 reads ``1e-3`` as a string; numbers written that way are meant as numbers, at any depth
+    (``critic_kwargs: {learning_rate: 1e-3}`` too)."""
+    if isinstance(value, dict):
+        return {k: coerce_number(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [coerce_number(v) for v in value]
     if isinstance(value, str) and _FLOAT.match(value.strip()):
         number = float(value)
         return int(number) if number.is_integer() and "." not in value and "e" not in value.lower() else number
@@ -600,7 +613,8 @@ class ExperimentConfig(AlgoHyperparams):
                 env = fn(env, **kwargs)
                 if not isinstance(env, VecEnv):
                     raise TypeError(f"{fn.__qualname__} returned {type(env).__name__}, not a VecEnv")
-        except (ValueError, TypeError, AssertionError, gym.error.Error) as error:  # Gymnasium checks with assert
+        except (ValueError, TypeError, AssertionError, AttributeError, KeyError, IndexError,
+                gym.error.Error) as error:  # Gymnasium checks with assert; a wrapper's wrong argument raises anything
             raise ConfigError(f"{self.source}: {key}: {_one_line(error) or type(error).__name__}") from None
         return env
 
@@ -691,9 +705,10 @@ def build_experiment(config: ConfigFile, name: str, algo: str, overrides: dict[s
     lr = hyperparams.get("learning_rate")
     if isinstance(lr, str):
         match = re.fullmatch(r"lin_([0-9.eE+-]+)", lr)
-        if match is None or not _FLOAT.match(match.group(1)) or not math.isfinite(float(match.group(1))):
-            raise ConfigError(f"{at('learning_rate')}: learning_rate={short(lr)} is invalid: a number or "
-                              "'lin_<number>'")
+        if match is None or not _FLOAT.match(match.group(1)) or not math.isfinite(float(match.group(1))) or \
+                float(match.group(1)) <= 0:  # lin_0 would be a learning rate of 0 throughout: nothing learns
+            raise ConfigError(f"{at('learning_rate')}: learning_rate={short(lr)} is invalid: a number > 0 or "
+                              "'lin_<number > 0>'")
         hyperparams["learning_rate"] = LinearSchedule(float(match.group(1)))
     for key, value in hyperparams.items():
         try:

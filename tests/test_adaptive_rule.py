@@ -125,5 +125,5 @@ def test_adaptive_model_saves_loads_and_resumes(tmp_path) -> None:
     assert np.array_equal(loaded.communication.uploads, model.communication.uploads)
     # a fixed rule's file is not read as an adaptive one (its ξ budget was never kept)
     LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=200).save(tmp_path / "fixed")
-    with pytest.raises(ValueError, match="the file's rule is a LAPGCondition, not a AdaptiveLAPG|not an AdaptiveLAPG"):
+    with pytest.raises(ValueError, match="the file.s rule is a LAPGCondition, not the AdaptiveLAPG of LAPG"):
         LAPG.load(tmp_path / "fixed", custom_objects={"trigger": "adaptive"})

@@ -55,9 +55,10 @@ from sb3_lapg.common.rounds import (
     optimizer_step,
 )
 from sb3_lapg.common.rules import CommunicationRule, Decision
+from sb3_lapg.common.sizes import check_model_size, estimate_bytes
 from sb3_lapg.common.train_mode import check_train_mode_layers, update_running_statistics
 from sb3_lapg.common.user_warnings import find_user_stacklevel
-from sb3_lapg.limits import MAX_LEARNERS, MAX_N_STEPS, MAX_SUB_ENVS
+from sb3_lapg.limits import MAX_HISTORY, MAX_LEARNERS, MAX_N_STEPS, MAX_SUB_ENVS
 from sb3_lapg.validation import check_choice, check_int, check_real
 
 SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
@@ -109,6 +110,7 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         if not callable(learning_rate):
             check_real("learning_rate", learning_rate, low=0.0, low_open=True)
         check_int("n_steps", n_steps, minimum=1, maximum=MAX_N_STEPS)
+        check_int("stats_window_size", stats_window_size, minimum=1, maximum=MAX_HISTORY)
         check_real("gamma", gamma, low=0.0, high=1.0, low_open=True)
         check_choice("estimator", estimator, ESTIMATORS)
         baseline_kind(baseline)
@@ -226,6 +228,7 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
                 "joint policy) use sb3_lapg.wrappers.AgentVecEnv with policy='MultiAgentPolicy'",
                 stacklevel=find_user_stacklevel(),
             )
+        self._check_size()  # before the policy, the buffer and the critics are allocated
         super()._setup_model()
         self.n_learners = self.layout.n_learners
         self._setting = (ParallelSetting(self.layout) if self.layout.setting == "parallel"
@@ -249,6 +252,13 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
             self._lagged_gradients = th.full((self.n_learners, self.n_params), fill, device=self.device)
         if getattr(self, "_anchor_parameters", None) is None:
             self._anchor_parameters = th.full((self.n_learners, self.n_params), fill, device=self.device)
+
+    def _check_size(self) -> None:
+        critic = (resolve_critic_kwargs(self.critic_kwargs)["net_arch"] if baseline_kind(self.baseline) == "critic"
+                  else None)
+        check_model_size(estimate_bytes(self.observation_space, self.action_space, self.policy_kwargs,
+                                        self.layout.n_learners, self.layout.n_agents, self.n_envs, self.n_steps,
+                                        critic))
 
     # ---------------------------------------------------------------------------------------------- training
     def learn(self: SelfAggregatedPG, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 1,

@@ -80,6 +80,8 @@ class DistPG(AggregatedPolicyGradient):
         setting: str = "auto",
         n_envs: int | None = None,
         n_episodes: int | None = None,
+        max_grad_norm: float = float("inf"),
+        ent_coef: float = 0.0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -92,6 +94,7 @@ class DistPG(AggregatedPolicyGradient):
                                  error_feedback=error_feedback)
         super().__init__(policy, env, learning_rate=learning_rate, n_steps=n_steps, gamma=gamma, estimator=estimator,
                          baseline=baseline, critic_kwargs=critic_kwargs, setting=setting, n_envs=n_envs,
-                         n_episodes=n_episodes, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
+                         n_episodes=n_episodes, max_grad_norm=max_grad_norm, ent_coef=ent_coef,
+                         stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
                          policy_kwargs=policy_kwargs, verbose=verbose, seed=seed, device=device,
                          _init_setup_model=_init_setup_model)

@@ -25,6 +25,8 @@ SECRET_ENV = "SB3_LAPG_SECRET"
 TAG_NBYTES = 32
 #: the shortest secret accepted, in bytes (HMAC-SHA256's output size: a shorter key is easier to guess)
 MIN_SECRET_NBYTES = 16
+#: the longest secret file read, in bytes (``--secret-file /dev/zero`` is refused, not read into memory)
+MAX_SECRET_FILE_NBYTES = 4096
 _DOMAIN = b"sb3_lapg.torchrun/v1"
 
 
@@ -36,17 +38,21 @@ def read_secret(secret_file: str | None, environ: dict[str, str] | None = None) 
     """The run's shared secret: the contents of ``secret_file`` (one trailing newline dropped), else the value of
     ``$SB3_LAPG_SECRET``, else ``None`` (no authentication).
 
-    :raises ValueError: the file cannot be read, or the secret is shorter than :data:`MIN_SECRET_NBYTES`.
+    :raises ValueError: the file cannot be read or is longer than :data:`MAX_SECRET_FILE_NBYTES`, or the secret
+        (from the file or a set but empty ``$SB3_LAPG_SECRET``) is shorter than :data:`MIN_SECRET_NBYTES`.
     """
     environ = os.environ if environ is None else environ
     if secret_file is not None:
         try:
             with open(secret_file, "rb") as file:
-                secret = file.read()
+                secret = file.read(MAX_SECRET_FILE_NBYTES + 1)
         except OSError as error:
             raise ValueError(f"--secret-file {secret_file!r} cannot be read: {error.strerror}") from None
+        if len(secret) > MAX_SECRET_FILE_NBYTES:
+            raise ValueError(f"--secret-file {secret_file!r} is invalid: it holds more than "
+                             f"{MAX_SECRET_FILE_NBYTES} bytes; a secret is a short random string (e.g. 64 hex digits)")
         secret, source = secret.removesuffix(b"\n").removesuffix(b"\r"), f"--secret-file {secret_file!r}"
-    elif environ.get(SECRET_ENV):
+    elif SECRET_ENV in environ:  # set but empty is a mistake, never "no authentication"
         secret, source = environ[SECRET_ENV].encode(), f"${SECRET_ENV}"
     else:
         return None
@@ -71,6 +77,29 @@ class MessageAuth:
     @property
     def enabled(self) -> bool:
         return self._key is not None
+
+    def proof(self) -> bytes:
+        """What the controller publishes in the rendezvous store so that a learner can tell, before any message,
+        whether it holds the same secret: ``b"none"`` without one, else an HMAC of a fixed text (of its own domain,
+        so it is no message's tag)."""
+        if self._key is None:
+            return b"none"
+        return b"hmac:" + hmac.new(self._key, _DOMAIN + b"/secret-check", hashlib.sha256).hexdigest().encode()
+
+    def mismatch(self, controllers: bytes) -> str | None:
+        """Why this learner cannot talk to a controller that published ``controllers`` (:meth:`proof`); ``None``:
+        it can."""
+        mine = self.proof()
+        if hmac.compare_digest(mine, controllers):
+            return None
+        if controllers == b"none":
+            return (f"the controller runs without a secret but this learner has one (--secret-file or "
+                    f"${SECRET_ENV}): start every rank with the same secret, or none")
+        if mine == b"none":
+            return (f"the controller authenticates messages with a secret but this learner has none: pass the same "
+                    f"--secret-file or ${SECRET_ENV} to every rank")
+        return "this learner's secret differs from the controller's: pass the same --secret-file or " \
+               f"${SECRET_ENV} to every rank"
 
     @property
     def overhead(self) -> int:

@@ -7,6 +7,7 @@ runs the controller and M learners in this one process, without torch.distribute
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -64,6 +65,8 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true", help="continue from <log folder>/checkpoint.zip")
     parser.add_argument("--overwrite", action="store_true",
                         help="discard an existing run's checkpoint.zip and traffic.csv in the log folder")
+    parser.add_argument("--trust-file", action="store_true",
+                        help="resume by unpickling checkpoint.zip as SB3 does; only for files from a trusted source")
     parser.add_argument("--simulate", action="store_true", help="run controller and learners in this process")
     parser.add_argument("--n-learners", type=int, default=None, help="M for --simulate (default: n_envs)")
     parser.add_argument("--device", default="cpu", help="torch device of the policies (default cpu)")
@@ -97,7 +100,7 @@ def config_from_args(args: argparse.Namespace, n_learners: int | None) -> RunCon
         learner_timeout_s=args.learner_timeout_s, controller_timeout_s=args.controller_timeout_s,
         link_latency_ms=args.link_latency_ms, link_bandwidth_mbps=args.link_bandwidth_mbps,
         checkpoint_every=args.checkpoint_every, resume=args.resume, device=args.device,
-        torch_threads=args.torch_threads, verbose=args.verbose,
+        torch_threads=args.torch_threads, verbose=args.verbose, trust_file=args.trust_file,
     )
     return config
 
@@ -117,6 +120,19 @@ def _check_run_dir(config: RunConfig, overwrite: bool) -> None:
                           "pass --resume to continue it or --overwrite to start again")
     for path in existing:
         os.remove(path)
+
+
+#: the run lock of this process's controller, released when the process exits
+_LOCKS = contextlib.ExitStack()
+
+
+def _locked(config: RunConfig) -> contextlib.AbstractContextManager[None]:
+    """``train``'s run lock (:func:`sb3_lapg.cli.run_lock`) on the log folder: two controllers or ``--simulate``
+    runs into one ``-f`` folder would splice traffic.csv, and ``--overwrite`` would delete a live run's files."""
+    from sb3_lapg.cli import run_lock
+
+    os.makedirs(config.logdir, exist_ok=True)
+    return run_lock(config.logdir)
 
 
 def _restarted() -> bool:
@@ -148,8 +164,9 @@ def main(argv: list[str] | None = None) -> int:
             if launched:
                 raise ConfigError("--simulate runs everything in one process: do not launch it with torchrun")
             config = config_from_args(args, None)
-            _check_run_dir(config, args.overwrite)
-            return _simulate(config, MessageAuth(secret))
+            with _locked(config):  # a second run into this folder is refused, and --overwrite spares a live one
+                _check_run_dir(config, args.overwrite)
+                return _simulate(config, MessageAuth(secret))
         if not launched:
             raise ConfigError("not launched by torchrun (RANK/WORLD_SIZE unset): use torchrun --nproc-per-node "
                               "M+1 -m sb3_lapg.torchrun ..., or add --simulate")
@@ -163,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         th.set_num_threads(config.torch_threads)
         # built before the rendezvous, so a user mistake surfaces on every rank at once
         if rank == 0:
+            _LOCKS.enter_context(_locked(config))  # held until the controller exits (os._exit releases it)
             _check_run_dir(config, args.overwrite)
         role = open_controller(config) if rank == 0 else Learner(config, rank - 1)
     except (ConfigError, gym.error.Error, ValueError) as error:
@@ -204,8 +222,13 @@ def _group_timeout_s(config: RunConfig) -> float:
     return max(1800.0, 2 * config.controller_timeout_s)
 
 
+#: the rendezvous store key where the controller publishes :meth:`MessageAuth.proof`
+SECRET_CHECK_KEY = "sb3_lapg/secret_check"
+
+
 def _run_controller(config: RunConfig, controller: Controller, auth: MessageAuth) -> int:
     store = join_process_group(0, _group_timeout_s(config))
+    store.set(SECRET_CHECK_KEY, auth.proof())  # before any message: a learner with another secret stops at once
     link = LinkModel.from_flags(config.link_latency_ms, config.link_bandwidth_mbps)
     log = RunLog(config.logdir, controller.iterations_done, logger_formats(config))
     controller.model.set_logger(log.logger)
@@ -224,11 +247,19 @@ def _run_controller(config: RunConfig, controller: Controller, auth: MessageAuth
 
 def _run_learner(config: RunConfig, step: Learner, rank: int, auth: MessageAuth) -> int:
     store = join_process_group(rank, _group_timeout_s(config))
+    mismatch = auth.mismatch(store.get(SECRET_CHECK_KEY))  # waits for the controller to publish it
+    if mismatch is not None:  # else its first message would be refused, or gloo would abort on a size mismatch
+        print(f"{PROG}: learner {rank - 1} (rank {rank}): error: {mismatch}", file=sys.stderr, flush=True)
+        _exit_now(1)
     try:
         code = LearnerLoop(config, step, CountingTransport(rank), step.rule_size, auth, store).run()
     except LearnerExit as stop:
         print(f"{PROG}: {stop.message}", file=sys.stderr, flush=True)
         code = stop.code
+    except NonFiniteError as error:  # e.g. a NaN reward of its env: nothing was sent; the controller goes on without it
+        print(f"{PROG}: learner {rank - 1} (rank {rank}): error: {_first_line(error)}; this learner stops, the "
+              "controller goes on with its last uploaded gradient", file=sys.stderr, flush=True)
+        code = 1
     _exit_now(code)
 
 

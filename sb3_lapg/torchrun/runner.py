@@ -301,7 +301,10 @@ class ControllerLoop:
 
     def iteration(self, checkpoint: bool = False) -> IterationResult:
         """One iteration (:func:`controller_iteration`); ``checkpoint``: write a checkpoint after it in any case."""
-        return controller_iteration(self.ctrl, self.log, self.config, self.exchange, checkpoint)
+        result = controller_iteration(self.ctrl, self.log, self.config, self.exchange, checkpoint)
+        for m in np.flatnonzero(result.refused if result.refused is not None else []):
+            self.channels[m].synced = False  # its copy of ∇̂_m(θ̂_m) took the refused upload: resync it
+        return result
 
     def run(self) -> None:
         """Iterate until the budget is spent, then STOP. A refused update (:class:`NonFiniteError`) stops the
