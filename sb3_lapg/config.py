@@ -95,7 +95,7 @@ _FLOAT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 HYPERPARAM_TYPES: dict[str, str] = {
     "learning_rate": "rate", "n_steps": "int", "gamma": "real", "estimator": "str", "baseline": "baseline",
     "setting": "str", "stats_window_size": "int", "D": "int", "xi": "real_or_none", "sigma2": "real_or_batch",
-    "sigma2_coef": "real", "critic_kwargs": "critic", "n_episodes": "int", "movement": "str",
+    "sigma2_coef": "real", "critic_kwargs": "critic", "n_episodes": "episodes", "movement": "str",
     "max_staleness": "int_or_none", "innovation": "str", "is_clip": "real_or_none", "upload": "str",
 }
 _CAPS = {"n_steps": MAX_N_STEPS, "D": MAX_HISTORY, "stats_window_size": MAX_HISTORY, "n_episodes": MAX_N_STEPS}
@@ -435,6 +435,12 @@ def check_hyperparam(key: str, value: Any) -> Any:
         return check_int(key, value, None, _CAPS.get(key))  # the lower bound is the constructor's check
     if kind == "int_or_none":
         return value
+    if kind == "episodes":  # "auto", null (a fixed n_steps) or a number of episodes
+        if value is None or value == "auto":
+            return value
+        if isinstance(value, str):
+            raise ValueError(f"{key}={short(value)} is invalid: it must be 'auto', null or an integer")
+        return check_int(key, value, None, _CAPS.get(key))
     if kind == "bool":
         return check_bool(key, value)
     if kind == "baseline":

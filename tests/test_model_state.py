@@ -17,7 +17,9 @@ from sb3_lapg.common.ledger import CommunicationLedger
 
 
 def trained(model_class, tmp_path, n_envs: int = 4):
-    model = model_class("MlpPolicy", make_vec_env("CartPole-v1", n_envs=n_envs, seed=0), n_steps=20, seed=0)
+    # n_episodes=None: exactly n_steps per iteration, so that the budgets below count iterations
+    model = model_class("MlpPolicy", make_vec_env("CartPole-v1", n_envs=n_envs, seed=0), n_steps=20, n_episodes=None,
+                        seed=0)
     model.learn(20 * n_envs * 2)
     path = tmp_path / "model.zip"
     model.save(path)

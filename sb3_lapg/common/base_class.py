@@ -41,7 +41,7 @@ from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
-from sb3_lapg.common.rollouts import EpisodeRollouts
+from sb3_lapg.common.rollouts import EpisodeRollouts, check_n_episodes
 from sb3_lapg.common.rounds import AppliedUploads, LearnerStepResult, Uploads, log_entropy, log_round, optimizer_step
 from sb3_lapg.common.rules import CommunicationRule, Decision
 from sb3_lapg.common.train_mode import check_train_mode_layers, update_running_statistics
@@ -81,7 +81,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         critic_kwargs: dict[str, Any] | None = None,
         setting: str = "auto",
         n_envs: int | None = None,
-        n_episodes: int | None = None,
+        n_episodes: int | str | None = "auto",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -102,8 +102,7 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         if critic_kwargs is not None:
             resolve_critic_kwargs(critic_kwargs)
         check_choice("setting", setting, SETTINGS)
-        if n_episodes is not None:
-            check_int("n_episodes", n_episodes, minimum=1, maximum=n_steps)
+        check_n_episodes(n_episodes, n_steps)
         if n_envs is not None:
             check_int("n_envs", n_envs, minimum=1, maximum=MAX_LEARNERS)
         if isinstance(env, str):
@@ -142,6 +141,8 @@ class AggregatedPolicyGradient(EpisodeRollouts, ModelState, OnPolicyAlgorithm):
         self.critic_horizon: int | None = None
         self.setting = setting
         self.n_episodes = n_episodes
+        #: with ``n_episodes="auto"``: each sub-env's mean episode length in the last iteration (sizes the next)
+        self.episode_lengths: list[float] | None = None
         self._warned: set[str] = set()  # warnings given once per model
         #: the class that trained the model; a file is refused by the other algorithm class
         self.algorithm = type(self).__name__

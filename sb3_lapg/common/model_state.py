@@ -15,6 +15,7 @@ from sb3_lapg.common.critics import LocalCritics, resolve_critic_kwargs
 from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.common.legacy import FILE_VERSION
 from sb3_lapg.common.train_mode import check_per_episode_gradients
+from sb3_lapg.limits import MAX_N_STEPS
 from sb3_lapg.validation import short
 
 
@@ -158,16 +159,24 @@ class ModelState:
         return self.critics.member_state_size if self.critics is not None else 0
 
     @property
+    def _sampler_state_size(self) -> int:
+        return 1 if self.n_episodes == "auto" else 0
+
+    @property
     def local_state_size(self) -> int:
         """S, the length of one learner's :meth:`local_state_vector` (0: the learners keep nothing of their own)."""
-        return self._critic_state_size + self.rule.local_state_size
+        return self._critic_state_size + self.rule.local_state_size + self._sampler_state_size
 
     def local_state_vector(self, member: int = 0) -> th.Tensor:
         """Learner ``member``'s local state, float64 ``(S,)`` on the CPU (a copy): its critic's
         :meth:`~sb3_lapg.common.critics.LocalCritics.state_vector`, then the rule's
-        :meth:`~sb3_lapg.common.rules.CommunicationRule.local_state` (its window sum and count)."""
+        :meth:`~sb3_lapg.common.rules.CommunicationRule.local_state` (its window sum and count), then with
+        ``n_episodes="auto"`` the mean episode length that sizes its next rollout (0: none measured yet)."""
         parts = [] if self.critics is None else [self.critics.state_vector(member)]
         parts.append(self.rule.local_state(member))
+        if self._sampler_state_size:
+            lengths = self.episode_lengths
+            parts.append(th.tensor([lengths[member] if lengths is not None else 0.0], dtype=th.float64))
         return th.cat(parts)
 
     def check_local_state(self, vector: th.Tensor) -> None:
@@ -180,19 +189,26 @@ class ModelState:
                              f"{getattr(vector, 'dtype', None)}")
         if not bool(th.isfinite(vector).all()):
             raise ValueError(f"the learner's local state has {int((~th.isfinite(vector)).sum())} non-finite value(s)")
-        critic = self._critic_state_size
+        critic, rule_end = self._critic_state_size, self._critic_state_size + self.rule.local_state_size
         if self.critics is not None:
             self.critics.check_state_vector(vector[:critic].clone())
-        self.rule.check_local_state(vector[critic:])
+        self.rule.check_local_state(vector[critic:rule_end])
+        if self._sampler_state_size and not (0.0 <= float(vector[rule_end]) <= MAX_N_STEPS):
+            raise ValueError(f"the learner's mean episode length {float(vector[rule_end])} is not in [0, "
+                             f"{MAX_N_STEPS}]")
 
     def load_local_state(self, vector: th.Tensor, member: int = 0) -> None:
         """Set learner ``member``'s local state from a :meth:`local_state_vector` (checked first: nothing changes
         when it is invalid)."""
         self.check_local_state(vector)
-        critic = self._critic_state_size
+        critic, rule_end = self._critic_state_size, self._critic_state_size + self.rule.local_state_size
         if self.critics is not None:
             self.critics.load_state_vector(vector[:critic].clone(), member)
-        self.rule.load_local_state(vector[critic:], member)
+        self.rule.load_local_state(vector[critic:rule_end], member)
+        if self._sampler_state_size:
+            lengths = list(self.episode_lengths or [0.0] * self.env.num_envs)
+            lengths[member] = float(vector[rule_end])
+            self.episode_lengths = lengths
 
     # ------------------------------------------------------------------------------------------- parameters
     def parameter_vector(self) -> th.Tensor:

@@ -54,12 +54,14 @@ class MultiAgentSetting:
         baseline: str = "none",
         state_values: np.ndarray | None = None,
         importance: bool = False,
+        dtype: th.dtype = th.float32,
     ) -> LearnerBatch:
         """The batch of one iteration.
 
         :param baseline: ``"none"``, ``"leave_one_out"`` (pooled over the copies: learner m's episodes are those of
             every copy) or ``"critic"`` (then ``state_values`` ``(n_steps, copies × N)`` is agent m's V_m of its own
             observation, on agent m's columns).
+        :param dtype: of the weights (float64 for an exact check of the estimator).
         :param importance: also build the :class:`~sb3_lapg.common.batch.ImportanceTerms` (same-sample innovation):
             learner m's ratios are those of the joint policy, under θ̂_m and θ^k.
         """
@@ -113,7 +115,7 @@ class MultiAgentSetting:
         return LearnerBatch(
             observations=th.as_tensor(obs, device=device),
             actions=th.as_tensor(actions, device=device),
-            weights=th.as_tensor(weights, dtype=th.float32, device=device),
+            weights=th.as_tensor(weights, dtype=dtype, device=device),
             owner=owner,
             n_episodes=n_episodes,
             per_episode=per_episode,

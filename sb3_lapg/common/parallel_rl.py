@@ -49,12 +49,14 @@ class ParallelSetting:
         baseline: str = "none",
         state_values: np.ndarray | None = None,
         importance: bool = False,
+        dtype: th.dtype = th.float32,
     ) -> LearnerBatch:
         """The batch of one iteration.
 
         :param baseline: ``"none"``, ``"leave_one_out"``, ``"critic"`` (then ``state_values`` is V_m(s_t) per step
             and sub-env, ``(n_steps, n_envs)``) or ``"critic_loo"`` (the critic, then the leave-one-out baseline of
             the residuals).
+        :param dtype: of the weights (float64 for an exact check of the estimator).
         :param importance: also build the :class:`~sb3_lapg.common.batch.ImportanceTerms` (same-sample innovation).
         """
         ids, n_episodes = episode_ids(buffer.episode_starts, last_dones)
@@ -91,7 +93,7 @@ class ParallelSetting:
         return LearnerBatch(
             observations=map_obs(observations, lambda a: th.as_tensor(a, device=device)),
             actions=th.as_tensor(actions, device=device),
-            weights=th.as_tensor(weights, dtype=th.float32, device=device),
+            weights=th.as_tensor(weights, dtype=dtype, device=device),
             owner=owner,
             n_episodes=n_episodes,
             per_episode=per_episode,

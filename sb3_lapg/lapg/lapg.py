@@ -155,7 +155,7 @@ class LAPG(AggregatedPolicyGradient):
         upload: str = "window_mean",
         setting: str = "auto",
         n_envs: int | None = None,
-        n_episodes: int | None = None,
+        n_episodes: int | str | None = "auto",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,

@@ -92,7 +92,11 @@ class RunConfig(core_config.AlgoHyperparams):
         keys = ("algo", "env_id", "n_learners", "seed", "policy", "policy_kwargs", "env_kwargs", "hyperparams",
                 "reward_scales")
         data = asdict(self)
-        out = {key: repr(data[key]) for key in keys}
+        # the sampling apart: runs of releases before the whole-episode default (no such key) sampled n_steps
+        hyperparams = dict(data["hyperparams"])
+        data["n_episodes"] = hyperparams.pop("n_episodes", "auto")
+        data["hyperparams"] = hyperparams
+        out = {key: repr(data[key]) for key in (*keys, "n_episodes")}
         # a function's repr holds its address; its dotted name is stable across processes and restarts
         out["env_wrappers"] = repr([(f"{fn.__module__}.{fn.__qualname__}", kwargs) for fn, kwargs in self.env_wrappers])
         return out

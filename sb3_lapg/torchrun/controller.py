@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import os
 from dataclasses import dataclass
 
@@ -168,7 +169,24 @@ class Controller:
 def _check_same_run(saved: dict[str, str] | None, current: dict[str, str], path: str) -> None:
     if saved is None:
         raise ConfigError(f"--resume: {path!r} was not written by sb3_lapg.torchrun (no run fingerprint)")
+    saved = _with_sampling(saved)
     for key, value in current.items():
         if saved.get(key) != value:
             raise ConfigError(f"--resume: {key}={value} differs from the checkpoint's {key}={saved.get(key)}; "
                               "a resumed run needs the same algorithm, env, learners, seed and hyper-parameters")
+
+
+def _with_sampling(saved: dict[str, str]) -> dict[str, str]:
+    """A fingerprint of a release before the whole-episode default, in today's form: its ``n_episodes`` (None, a
+    fixed n_steps, unless its hyper-parameters named one) apart from the other hyper-parameters."""
+    if "n_episodes" in saved:
+        return saved
+    upgraded = dict(saved)
+    try:  # the repr of a dict of plain values (what the config parser makes); literal_eval never runs code
+        hyperparams = ast.literal_eval(saved.get("hyperparams", "{}"))
+    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
+        return {**upgraded, "n_episodes": repr(None)}
+    if isinstance(hyperparams, dict):
+        upgraded["n_episodes"] = repr(hyperparams.pop("n_episodes", None))
+        upgraded["hyperparams"] = repr(hyperparams)
+    return upgraded

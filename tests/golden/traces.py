@@ -62,7 +62,9 @@ def make_model(algo: str, setting: str, kwargs: dict[str, Any]) -> Any:
     cls = LAPG if algo == "lapg" else DistPG
     policy = "MlpPolicy" if setting == "parallel" else "MultiAgentPolicy"
     n_steps = 100 if setting == "parallel" else 20
-    return cls(policy, make_env(setting), n_steps=n_steps, seed=0, policy_kwargs=dict(net_arch=[16, 16]), **kwargs)
+    # n_episodes=None: the fixed n_steps sampling these traces were recorded with (the default before "auto")
+    return cls(policy, make_env(setting), n_steps=n_steps, seed=0, policy_kwargs=dict(net_arch=[16, 16]),
+               **{"n_episodes": None, **kwargs})
 
 
 def _run_trace(model: Any) -> dict[str, np.ndarray]:
@@ -84,11 +86,13 @@ def train_trace(algo: str, setting: str, kwargs: dict[str, Any]) -> dict[str, np
 
 
 #: the torchrun simulation's variants: (name, algorithm, --hp items)
+#: (``n_episodes=null``: the fixed n_steps sampling they were recorded with, the default before "auto")
 SIMULATIONS: list[tuple[str, str, list[str]]] = [
-    ("sim-lapg-default", "lapg", ["n_steps=64"]),
-    ("sim-lapg-paper", "lapg", ["n_steps=64", "innovation=stale", "upload=fresh", "baseline=false", "xi=1"]),
-    ("sim-lapg-same-sample-fresh", "lapg", ["n_steps=64", "upload=fresh", "xi=0.1", "is_clip=5"]),
-    ("sim-distpg", "distpg", ["n_steps=64"]),
+    ("sim-lapg-default", "lapg", ["n_steps=64", "n_episodes=null"]),
+    ("sim-lapg-paper", "lapg", ["n_steps=64", "innovation=stale", "upload=fresh", "baseline=false", "xi=1",
+                                "n_episodes=null"]),
+    ("sim-lapg-same-sample-fresh", "lapg", ["n_steps=64", "upload=fresh", "xi=0.1", "is_clip=5", "n_episodes=null"]),
+    ("sim-distpg", "distpg", ["n_steps=64", "n_episodes=null"]),
 ]
 
 
