@@ -11,8 +11,9 @@ from sb3_lapg.callbacks import CSV_FIELDS, CommunicationCallback
 
 
 def test_tensorboard_and_csv(tmp_path) -> None:
+    # n_episodes=None: exactly n_steps per iteration, so that every row's timesteps are known in advance
     model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=32, seed=0,
-                 tensorboard_log=str(tmp_path / "tb"))
+                 tensorboard_log=str(tmp_path / "tb"), n_episodes=None)
     csv_path = tmp_path / "comm.csv"
     model.learn(32 * 3 * 6, callback=CommunicationCallback(csv_path=str(csv_path)))
     ledger = model.communication

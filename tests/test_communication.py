@@ -1,4 +1,5 @@
-"""Upload semantics of DistPG and LAPG (Algorithms 1 and 2)."""
+"""Upload semantics of DistPG and LAPG (Algorithms 1 and 2). The models sample a fixed ``n_steps``
+(``n_episodes=None``), so that a budget is a known number of iterations."""
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ def actor_vector(model) -> th.Tensor:
 
 
 def test_distpg_uploads_every_learner_every_iteration() -> None:
-    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), n_steps=64, seed=0)
+    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), n_steps=64, n_episodes=None, seed=0)
     model.learn(64 * 4 * 5)
     ledger = model.communication
     assert ledger.n_iterations == 5
@@ -32,8 +33,8 @@ def test_distpg_uploads_every_learner_every_iteration() -> None:
 
 def test_lapg_never_uploads_more_than_distpg() -> None:
     env_kwargs = dict(n_learners=5, reward_scales=[1, 0.5, 0.25, 0.1, 0.05], seed=1)
-    lapg = LAPG("MlpPolicy", make_learner_vec_env("CartPole-v1", **env_kwargs), n_steps=100, seed=1)
-    dist = DistPG("MlpPolicy", make_learner_vec_env("CartPole-v1", **env_kwargs), n_steps=100, seed=1)
+    lapg = LAPG("MlpPolicy", make_learner_vec_env("CartPole-v1", **env_kwargs), n_steps=100, n_episodes=None, seed=1)
+    dist = DistPG("MlpPolicy", make_learner_vec_env("CartPole-v1", **env_kwargs), n_steps=100, n_episodes=None, seed=1)
     lapg.learn(100 * 5 * 8)
     dist.learn(100 * 5 * 8)
     assert lapg.communication.uploads[0].all(), "every learner uploads at the first iteration"
@@ -43,7 +44,8 @@ def test_lapg_never_uploads_more_than_distpg() -> None:
 
 def test_threshold_never_met_uploads_once_then_follows_the_stale_aggregate() -> None:
     env = make_vec_env("CartPole-v1", n_envs=3, seed=2)
-    model = LAPG("MlpPolicy", env, n_steps=50, sigma2=1e12, policy_kwargs=SGD, learning_rate=0.01, seed=2)
+    model = LAPG("MlpPolicy", env, n_steps=50, sigma2=1e12, policy_kwargs=SGD, learning_rate=0.01, seed=2,
+                 n_episodes=None)
     thetas = [actor_vector(model)]
     for _ in range(4):
         model.learn(50 * 3, reset_num_timesteps=False)
@@ -59,7 +61,7 @@ def test_threshold_never_met_uploads_once_then_follows_the_stale_aggregate() -> 
 
 def test_zero_threshold_uploads_whenever_the_gradient_changed() -> None:
     model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=4), n_steps=50, xi=0.0, sigma2=0.0,
-                 seed=4)
+                 n_episodes=None, seed=4)
     model.learn(50 * 3 * 6)
     assert model.communication.uploads.all()
 
@@ -68,7 +70,7 @@ def test_lapg_condition_matches_eq_15_by_hand() -> None:
     """Driven through the public round API, the decisions equal eq. (15) evaluated independently, and
     apply_uploads records exactly them."""
     model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=5), n_steps=40, D=3, xi=0.5, seed=5,
-                 policy_kwargs=SGD, learning_rate=0.01, movement="step")
+                 n_episodes=None, policy_kwargs=SGD, learning_rate=0.01, movement="step")
     model.set_logger(Logger(folder=None, output_formats=[]))
     lagged = th.zeros(4, model.n_params)
     diffs: list[float] = []
@@ -95,7 +97,8 @@ def test_lapg_condition_matches_eq_15_by_hand() -> None:
 
 
 def test_silent_learners_warn() -> None:
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=6), n_steps=20, sigma2=1e12, seed=6)
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=6), n_steps=20, sigma2=1e12, seed=6,
+                 n_episodes=None)
     with pytest.warns(UserWarning, match="No learner has uploaded"):
         model.learn(20 * 2 * 22)
 
@@ -103,7 +106,8 @@ def test_silent_learners_warn() -> None:
 def test_sigma2_batch_estimates_the_variance_of_the_mean() -> None:
     """σ²_m from per-episode gradients equals the sample variance of the mean computed by a loop."""
     env = make_vec_env("CartPole-v1", n_envs=2, seed=7)
-    model = LAPG("MlpPolicy", env, n_steps=200, sigma2="batch", seed=7, policy_kwargs=dict(net_arch=[8]))
+    model = LAPG("MlpPolicy", env, n_steps=200, sigma2="batch", seed=7, policy_kwargs=dict(net_arch=[8]),
+                 n_episodes=None)
     params, step = one_round(model)
     batch, fresh, sigma2 = step.batch, step.fresh, step.sigma2
 
@@ -123,7 +127,7 @@ def test_sigma2_batch_estimates_the_variance_of_the_mean() -> None:
 
 def test_linear_schedule_to_zero_runs_to_the_end() -> None:
     """α reaches 0 at the last iteration of a linear schedule; eq. (15) divides by α²."""
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=8), n_steps=20, seed=8,
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=8), n_steps=20, n_episodes=None, seed=8,
                  learning_rate=lambda progress: 0.01 * progress)
     model.learn(20 * 2 * 4)
     assert model.communication.n_iterations == 4
@@ -132,7 +136,7 @@ def test_linear_schedule_to_zero_runs_to_the_end() -> None:
 def test_bounded_staleness_forces_an_upload_after_max_staleness_silent_iterations() -> None:
     """max_staleness = D̄ = 3 with a threshold no innovation meets: every learner uploads at k = 1, stays silent for
     3 iterations, is forced at k = 5, and so on; the forced uploads are the ones logged as forced."""
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=3), n_steps=20, sigma2=1e12,
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=3), n_steps=20, n_episodes=None, sigma2=1e12,
                  max_staleness=3, seed=3)
     model.set_logger(Logger(folder=None, output_formats=[]))
     forced = []
@@ -150,7 +154,8 @@ def test_bounded_staleness_forces_an_upload_after_max_staleness_silent_iteration
     for m in range(2):
         np.testing.assert_array_equal(uploads[:, m], expected)
         np.testing.assert_array_equal(np.array(forced)[:, m], expected & (np.arange(9) > 0))
-    without = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=3), n_steps=20, sigma2=1e12, seed=3)
+    without = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=3), n_steps=20, sigma2=1e12, seed=3,
+                   n_episodes=None)
     with pytest.warns(UserWarning):
         without.learn(20 * 2 * 22)
     assert not without.communication.uploads[1:].any()  # the same rule without the bound: silent for good
@@ -162,7 +167,7 @@ def test_gradient_movement_term_leaves_out_the_momentum() -> None:
     histories = {}
     for movement in ("step", "gradient"):
         model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=4), n_steps=50, xi=0.0, seed=4,
-                     movement=movement, learning_rate=0.01, policy_kwargs=HEAVY_BALL)
+                     n_episodes=None, movement=movement, learning_rate=0.01, policy_kwargs=HEAVY_BALL)
         thetas, aggregates = [model.parameter_vector()], []
         for _ in range(3):
             model.learn(50 * 2, reset_num_timesteps=False)
@@ -190,7 +195,7 @@ def test_per_learner_entropy_is_the_mean_entropy_of_its_rollout(tmp_path) -> Non
 
     weight, bias = np.array([[0.9, -0.4], [-0.7, 1.2]]), np.array([0.3, -0.1])
     model = DistPG("MlpPolicy", DummyVecEnv([TabularMDP, TabularMDP]), n_steps=30, seed=0, learning_rate=1e-12,
-                   baseline=False, policy_kwargs=dict(net_arch=[]))
+                   n_episodes=None, baseline=False, policy_kwargs=dict(net_arch=[]))
     with th.no_grad():
         model.policy.action_net.weight.copy_(th.as_tensor(weight))
         model.policy.action_net.bias.copy_(th.as_tensor(bias))

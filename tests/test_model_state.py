@@ -81,7 +81,7 @@ def test_comm_scalars_reach_tensorboard_without_a_callback(tmp_path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=20, seed=0,
-                 tensorboard_log=str(tmp_path))
+                 tensorboard_log=str(tmp_path), n_episodes=None)  # exactly n_steps: the budget is 4 iterations
     model.learn(20 * 3 * 4)
     events = EventAccumulator(str(next(tmp_path.glob("LAPG_*")))).Reload()
     tags = events.Tags()["scalars"]
@@ -104,6 +104,54 @@ def test_n_episodes_collects_exactly_n_whole_episodes() -> None:
         DistPG("MlpPolicy", "CartPole-v1", n_episodes=0)
 
 
+def test_auto_collects_whole_episodes_past_n_steps_and_sizes_the_next_iteration() -> None:
+    """The default: N_i fixed before the iteration (n_steps // T at the first), every kept episode whole, the buffer
+    grown past n_steps when the episodes need it, the next N_i = n_steps / the mean length; saved with the model."""
+    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=30, seed=0)
+    assert model.n_episodes == "auto" and list(model.episode_targets(3)) == [1, 1, 1]  # 30 // 500 → at least 1
+    model.episode_lengths = [10.0, 15.0, 60.0]
+    targets = model.episode_targets(3)
+    assert list(targets) == [3, 2, 1]
+    model.collect_round()
+    step = model.learner_step()
+    assert list(step.batch.n_episodes) == list(targets)
+    buffer = model.rollout_buffer
+    from sb3_lapg.common.estimators import episode_ids
+    ids, _ = episode_ids(buffer.episode_starts, model.rollout_last_dones)
+    for column, n in enumerate(targets):  # the first n episodes, whole (each ends with done), then nothing kept
+        kept = np.flatnonzero(ids[:, column] >= 0)
+        assert len(set(ids[kept, column])) == n and kept[0] == 0 and (np.diff(kept) == 1).all()
+        assert model.episode_lengths[column] == pytest.approx(len(kept) / n)
+    assert model.rollout_cap(targets, 30) == 3 * 500  # room for N episodes of the time limit
+    model.episode_lengths = [float("nan"), 1.0, 1.0]
+    with pytest.raises(ValueError, match=r"episode_lengths=\[nan, 1.0, 1.0\] is invalid"):
+        model.episode_targets(3)
+    with pytest.raises(ValueError, match="n_episodes='sometimes' is invalid: allowed are 'auto'"):
+        DistPG("MlpPolicy", "CartPole-v1", n_episodes="sometimes")
+
+
+def test_auto_episode_lengths_travel_in_the_local_state_and_the_file(tmp_path) -> None:
+    """A torchrun learner's mean episode length is part of its local state (checkpoints, resume); a model file keeps
+    every sub-env's."""
+    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=40, seed=0, baseline=False)
+    fixed = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=40, seed=0, baseline=False,
+                   n_episodes=None)
+    assert model.local_state_size == fixed.local_state_size + 1
+    model.learn(200)
+    lengths = list(model.episode_lengths)
+    state = model.local_state_vector(1)
+    assert float(state[-1]) == lengths[1]
+    other = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=1), n_steps=40, seed=1, baseline=False)
+    other.load_local_state(state, member=0)
+    assert other.episode_lengths == [lengths[1], 0.0] and list(other.episode_targets(2))[1] == 1  # 0: first rule
+    bad = state.clone()
+    bad[-1] = -3.0
+    with pytest.raises(ValueError, match="mean episode length -3.0 is not in"):
+        other.check_local_state(bad)
+    model.save(tmp_path / "m.zip")
+    assert DistPG.load(tmp_path / "m.zip").episode_lengths == lengths
+
+
 def test_n_episodes_warns_when_the_cap_is_too_small() -> None:
     model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=30, n_episodes=5, seed=0)
     with pytest.warns(UserWarning, match="completed only"):
@@ -111,7 +159,7 @@ def test_n_episodes_warns_when_the_cap_is_too_small() -> None:
 
 
 def test_a_rollout_without_a_whole_episode_warns_once_pointing_at_user_code() -> None:
-    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=5, seed=0)
+    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=5, seed=0, n_episodes=None)
     with pytest.warns(UserWarning, match="completed no episode") as record:
         model.learn(5 * 2 * 3)
     assert len([w for w in record if "completed no episode" in str(w.message)]) == 1
@@ -119,7 +167,8 @@ def test_a_rollout_without_a_whole_episode_warns_once_pointing_at_user_code() ->
 
 
 def test_stale_warning_advice_fits_sigma2() -> None:
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=6), n_steps=100, sigma2=1e12, seed=6)
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=6), n_steps=100, sigma2=1e12, seed=6,
+                 n_episodes=None)
     with pytest.warns(UserWarning, match="lower xi or D") as record:
         model.learn(100 * 2 * 22)
     assert all("sigma2='batch'" not in str(w.message) for w in record)
@@ -127,7 +176,7 @@ def test_stale_warning_advice_fits_sigma2() -> None:
 
 def test_long_runs_do_not_restack_the_ledger(monkeypatch) -> None:
     """Per-iteration bookkeeping uses running totals: the (iterations, M) array is never built while training."""
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=10, seed=0)
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=10, seed=0, n_episodes=None)
 
     def refuse(self):
         raise AssertionError("ledger.uploads stacked during training")

@@ -400,7 +400,7 @@ def test_trains_end_to_end_on_mpe2_through_agent_vec_env(cls, tmp_path) -> None:
     from tests.mpe2_reference import simple_spread
 
     env = AgentVecEnv([functools.partial(simple_spread.parallel_env, N=2, max_cycles=10) for _ in range(2)])
-    model = cls("MultiAgentPolicy", env, n_steps=20, learning_rate=1e-3, seed=0)
+    model = cls("MultiAgentPolicy", env, n_steps=20, n_episodes=None, learning_rate=1e-3, seed=0)
     model.learn(20 * 4 * 3)
     assert model.communication.n_iterations == 3 and model.n_learners == 2
     model.save(tmp_path / "ma")

@@ -68,7 +68,7 @@ def assert_unchanged(before: dict, model) -> None:
 @pytest.mark.parametrize(("what", "value"), [("reward", float("nan")), ("reward", float("inf")),
                                              ("observation", float("nan"))])
 def test_poisoned_rollout_is_refused_and_nothing_changes(model_class, what: str, value: float) -> None:
-    model = model_class("MlpPolicy", make_env(1, what, value), n_steps=N_STEPS, seed=0)
+    model = model_class("MlpPolicy", make_env(1, what, value), n_steps=N_STEPS, n_episodes=None, seed=0)
     model.learn(N_STEPS * 3 * 2)  # two clean iterations
     before = snapshot(model)
     with pytest.raises(NonFiniteError, match=f"non-finite {what} of learner 1 at iteration 3") as info:
@@ -78,7 +78,7 @@ def test_poisoned_rollout_is_refused_and_nothing_changes(model_class, what: str,
 
 
 def test_a_nan_learning_rate_from_a_schedule_is_refused() -> None:
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=N_STEPS, seed=0,
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=N_STEPS, n_episodes=None, seed=0,
                  learning_rate=lambda progress: 0.01 if progress > 0.5 else float("nan"))
     with pytest.raises(NonFiniteError, match="non-finite learning rate at iteration 2"):
         model.learn(N_STEPS * 2 * 4)
@@ -90,7 +90,7 @@ def test_a_nan_learning_rate_from_a_schedule_is_refused() -> None:
 def test_a_step_that_overflows_is_undone(optimizer: dict) -> None:
     """A finite gradient times a huge stepsize: θ^{k+1} would be inf (SGD), or the optimizer itself overflows
     (Adam raises a torch RuntimeError): either way a NonFiniteError, and θ and the optimizer state are restored."""
-    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=N_STEPS, seed=0,
+    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=N_STEPS, n_episodes=None, seed=0,
                    learning_rate=3e38, policy_kwargs=optimizer)
     before = snapshot(model)
     with pytest.raises(NonFiniteError, match="non-finite step at iteration 1"):

@@ -28,7 +28,7 @@ def env(seed: int = 0):
 
 
 def trained(**kwargs) -> LAPG:
-    model = LAPG("MlpPolicy", env(), n_steps=N_STEPS, seed=0, **kwargs)
+    model = LAPG("MlpPolicy", env(), n_steps=N_STEPS, n_episodes=None, seed=0, **kwargs)
     return model.learn(N_STEPS * M * 3)
 
 
@@ -47,7 +47,7 @@ def _same(model: LAPG, name: str, value) -> None:
 @pytest.mark.parametrize("name", sorted(NEW_VALUES))
 def test_constructor_and_attribute(name: str) -> None:
     value = NEW_VALUES[name]
-    _same(LAPG("MlpPolicy", env(), n_steps=N_STEPS, **{name: value}), name, value)
+    _same(LAPG("MlpPolicy", env(), n_steps=N_STEPS, n_episodes=None, **{name: value}), name, value)
     model = LAPG("MlpPolicy", env(), n_steps=N_STEPS)
     setattr(model, name, value)
     _same(model, name, value)
@@ -66,9 +66,9 @@ def test_custom_objects_a_load_keyword_and_the_file(name: str, tmp_path) -> None
 
 
 def test_set_parameters_keeps_the_rule_as_it_is(tmp_path) -> None:
-    other = LAPG("MlpPolicy", env(), n_steps=N_STEPS, xi=0.9)
+    other = LAPG("MlpPolicy", env(), n_steps=N_STEPS, n_episodes=None, xi=0.9)
     other.save(tmp_path / "other")
-    model = LAPG("MlpPolicy", env(), n_steps=N_STEPS, xi=0.2)
+    model = LAPG("MlpPolicy", env(), n_steps=N_STEPS, n_episodes=None, xi=0.2)
     model.set_parameters(str(tmp_path / "other"))  # θ and the optimizer only, as in SB3
     _same(model, "xi", 0.2)
 
@@ -120,7 +120,7 @@ def test_a_change_a_trained_rule_cannot_take_is_refused_by_name(name: str, value
 ])
 def test_an_invalid_value_is_refused_by_name_every_way(name: str, value, message: str, tmp_path) -> None:
     with pytest.raises(ValueError, match=message):
-        LAPG("MlpPolicy", env(), n_steps=N_STEPS, **{name: value})
+        LAPG("MlpPolicy", env(), n_steps=N_STEPS, n_episodes=None, **{name: value})
     model = LAPG("MlpPolicy", env(), n_steps=N_STEPS)
     with pytest.raises(ValueError, match=message):
         setattr(model, name, value)

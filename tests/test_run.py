@@ -63,7 +63,7 @@ def state_of(model) -> tuple[th.Tensor, th.Tensor, np.ndarray]:
 @pytest.mark.parametrize("model_class", MODELS)
 @pytest.mark.parametrize("act", list(ACTION_SPACES))
 def test_action_spaces(model_class, act: str) -> None:
-    model = model_class("MlpPolicy", make_env("box", act), n_steps=20, seed=0)
+    model = model_class("MlpPolicy", make_env("box", act), n_steps=20, n_episodes=None, seed=0)
     before = model.parameter_vector()
     model.learn(20 * 2 * 3)
     assert model.communication.n_iterations == 3
@@ -76,7 +76,7 @@ def test_action_spaces(model_class, act: str) -> None:
 @pytest.mark.parametrize("obs", list(OBS_SPACES))
 def test_observation_spaces(model_class, obs: str) -> None:
     """Discrete parts are one-hot encoded outside the vectorised gradient, as A2C's policy does inside."""
-    model = model_class(policy_for(obs), make_env(obs, "discrete"), n_steps=20, seed=0)
+    model = model_class(policy_for(obs), make_env(obs, "discrete"), n_steps=20, n_episodes=None, seed=0)
     model.learn(20 * 2 * 2)
     assert th.isfinite(model.parameter_vector()).all()
     assert np.isfinite(evaluate_policy(model, make_env(obs, "discrete", n_envs=1), n_eval_episodes=2)[0])
@@ -89,7 +89,7 @@ def test_cnn_policy_on_images(model_class) -> None:
         return gym.wrappers.TransformReward(env, lambda r: r + 1.0)
 
     env = make_vec_env(image_env, n_envs=2, seed=0)
-    model = model_class("CnnPolicy", env, n_steps=8, seed=0, policy_kwargs=dict(net_arch=[16]))
+    model = model_class("CnnPolicy", env, n_steps=8, n_episodes=None, seed=0, policy_kwargs=dict(net_arch=[16]))
     before = model.parameter_vector()
     model.learn(8 * 2 * 2)
     assert model.communication.n_iterations == 2
@@ -100,7 +100,8 @@ def test_cnn_policy_on_images(model_class) -> None:
 @pytest.mark.parametrize("model_class", MODELS)
 def test_same_seed_same_run_other_seed_other_run(model_class) -> None:
     def run(seed: int):
-        model = model_class("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=seed), n_steps=50, seed=seed,
+        model = model_class("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=seed), n_steps=50,
+                            n_episodes=None, seed=seed,
                             learning_rate=0.003)
         model.learn(50 * 3 * 4)
         return state_of(model)
@@ -114,7 +115,7 @@ def test_same_seed_same_run_other_seed_other_run(model_class) -> None:
 @pytest.mark.parametrize("model_class", MODELS)
 @pytest.mark.parametrize("obs", ["box", "dict"])
 def test_save_load_is_exact_and_training_continues_identically(model_class, obs: str, tmp_path) -> None:
-    model = model_class(policy_for(obs), make_env(obs, "discrete", seed=3), n_steps=20, seed=3)
+    model = model_class(policy_for(obs), make_env(obs, "discrete", seed=3), n_steps=20, n_episodes=None, seed=3)
     model.learn(20 * 2 * 3)
     model.save(tmp_path / "m.zip")
     loaded = model_class.load(tmp_path / "m.zip", env=make_env(obs, "discrete", seed=3))
@@ -128,7 +129,7 @@ def test_save_load_is_exact_and_training_continues_identically(model_class, obs:
 
 def test_frozenlake_trains() -> None:
     """A Discrete observation space from Gymnasium itself (A2C runs it; the batched gradient must too)."""
-    model = LAPG("MlpPolicy", make_vec_env("FrozenLake-v1", n_envs=2, seed=0), n_steps=100, seed=0)
+    model = LAPG("MlpPolicy", make_vec_env("FrozenLake-v1", n_envs=2, seed=0), n_steps=100, n_episodes=None, seed=0)
     model.learn(100 * 2 * 3)
     assert model.communication.n_iterations == 3 and th.isfinite(model.parameter_vector()).all()
 

@@ -16,7 +16,7 @@ def test_resumed_run_continues_lazily(tmp_path) -> None:
     env = make_vec_env("CartPole-v1", n_envs=3, seed=0)
     # a threshold that is never met: after iteration 1 θ moves along the stored aggregate with momentum only,
     # so continuing is deterministic, and differs if the lagged gradients or the momentum buffer are lost
-    model = LAPG("MlpPolicy", env, n_steps=40, sigma2=1e12, seed=0)
+    model = LAPG("MlpPolicy", env, n_steps=40, n_episodes=None, sigma2=1e12, seed=0)
     model.learn(40 * 3 * 3)
     model.save(tmp_path / "lapg")
     loaded = LAPG.load(tmp_path / "lapg", env=make_vec_env("CartPole-v1", n_envs=3, seed=1))
@@ -34,7 +34,7 @@ def test_resumed_run_continues_lazily(tmp_path) -> None:
 
 
 def test_step_history_is_restored(tmp_path) -> None:
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=30, D=4, seed=0)
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=30, n_episodes=None, D=4, seed=0)
     model.learn(30 * 2 * 3)
     assert (model.rule.step_history[:3] > 0).all()
     model.save(tmp_path / "m.zip")
@@ -44,7 +44,7 @@ def test_step_history_is_restored(tmp_path) -> None:
 
 
 def test_distpg_round_trip(tmp_path) -> None:
-    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=30, seed=0)
+    model = DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=30, n_episodes=None, seed=0)
     model.learn(120)
     model.save(tmp_path / "d")
     loaded = DistPG.load(tmp_path / "d")

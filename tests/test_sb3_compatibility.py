@@ -38,7 +38,7 @@ def test_spec_less_env_builds_with_the_critic(vec_env_cls) -> None:
     The horizon falls back to n_steps, the workers survive the lookup, and the model trains."""
     env = make_vec_env(lambda: IdentityEnv(2), n_envs=2, vec_env_cls=vec_env_cls)
     try:
-        model = LAPG("MlpPolicy", env, n_steps=64, seed=0)
+        model = LAPG("MlpPolicy", env, n_steps=64, n_episodes=None, seed=0)
         assert model.critic_horizon == 64
         assert env.get_attr("render_mode") == [None, None]  # every worker still answers
         with warnings.catch_warnings():
@@ -88,7 +88,8 @@ def batch_norm_model(cls, env_id: str = "CartPole-v1", **kwargs):
     policy_kwargs = dict(net_arch=[8], features_extractor_class=BatchNormExtractor)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the dropout warning (tested below)
-        return cls("MlpPolicy", make_vec_env(env_id, n_envs=3, seed=0), n_steps=40, policy_kwargs=policy_kwargs,
+        return cls("MlpPolicy", make_vec_env(env_id, n_envs=3, seed=0), n_steps=40, n_episodes=None,
+                   policy_kwargs=policy_kwargs,
                    seed=0, **kwargs)
 
 
@@ -182,12 +183,14 @@ def test_dropout_is_announced() -> None:
 
 # ------------------------------------------------------------------------------------ 3. policy save and load
 POLICY_MODELS = {
-    "MlpPolicy-Discrete": lambda: LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=8, seed=0),
-    "MlpPolicy-Box": lambda: DistPG("MlpPolicy", "Pendulum-v1", n_envs=2, n_steps=8, seed=0, policy_kwargs=dict(
+    "MlpPolicy-Discrete": lambda: LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=8, n_episodes=None, seed=0),
+    "MlpPolicy-Box": lambda: DistPG("MlpPolicy", "Pendulum-v1", n_envs=2, n_steps=8, n_episodes=None, seed=0,
+                                    policy_kwargs=dict(
         net_arch=[5], log_std_init=-0.5, optimizer_kwargs=dict(eps=1e-6))),
     "CnnPolicy": lambda: LAPG("CnnPolicy", FakeImageEnv(screen_height=36, screen_width=36, n_channels=1),
                               n_steps=8, seed=0),
-    "MultiInputPolicy": lambda: DistPG("MultiInputPolicy", SimpleMultiObsEnv(random_start=False), n_steps=8, seed=0),
+    "MultiInputPolicy": lambda: DistPG("MultiInputPolicy", SimpleMultiObsEnv(random_start=False), n_steps=8,
+                                       n_episodes=None, seed=0),
     "MultiAgentPolicy": lambda: LAPG("MultiAgentPolicy", cooperative_navigation_v0.agent_vec_env(n_copies=1, N=2),
                                      n_steps=8, seed=0, policy_kwargs=dict(net_arch=[7])),
 }
@@ -221,7 +224,8 @@ def sb3_warning(net_arch) -> str:
 def test_legacy_net_arch_is_accepted_with_sb3s_warning(cls) -> None:
     legacy = [dict(pi=[4], vf=[8])]
     with pytest.warns(UserWarning) as record:
-        model = cls("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=8, policy_kwargs=dict(net_arch=legacy))
+        model = cls("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=8, n_episodes=None,
+                    policy_kwargs=dict(net_arch=legacy))
     assert sb3_warning(legacy) in [str(w.message) for w in record]
     assert model.policy.net_arch == [4]
     with pytest.warns(UserWarning, match="shared layers in the mlp_extractor are removed"):

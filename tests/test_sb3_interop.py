@@ -22,7 +22,7 @@ def test_check_env_on_test_envs() -> None:
 def test_learn_predict_evaluate(cls, env_id) -> None:
     # Pendulum's losses are large (about 6 per step): the paper's stepsize 0.01 on an unnormalised sum diverges
     lr = 0.01 if env_id == "CartPole-v1" else 1e-4
-    model = cls("MlpPolicy", env_id, n_envs=2, n_steps=50, learning_rate=lr, seed=0)
+    model = cls("MlpPolicy", env_id, n_envs=2, n_steps=50, n_episodes=None, learning_rate=lr, seed=0)
     model.learn(200)
     env = make_vec_env(env_id, n_envs=1, seed=1)
     mean, std = evaluate_policy(model, env, n_eval_episodes=2)
@@ -34,7 +34,7 @@ def test_learn_predict_evaluate(cls, env_id) -> None:
 def test_cartpole_learns() -> None:
     """PG must really learn: CartPole's episode length rises far above the random policy's (about 22)."""
     env = make_learner_vec_env("CartPole-v1", 2, seed=0, env_kwargs=dict(max_episode_steps=100))
-    model = DistPG("MlpPolicy", env, n_steps=500, learning_rate=2.5e-3, baseline=True, seed=0,
+    model = DistPG("MlpPolicy", env, n_steps=500, n_episodes=None, learning_rate=2.5e-3, baseline=True, seed=0,
                    policy_kwargs=dict(net_arch=[32, 32], optimizer_class=th.optim.SGD,
                                       optimizer_kwargs=dict(momentum=0.6)))
     model.learn(500 * 2 * 20)
@@ -46,7 +46,8 @@ def test_cartpole_learns() -> None:
 def test_progress_bar_and_tensorboard(tmp_path) -> None:
     pytest.importorskip("tqdm")
     pytest.importorskip("rich")
-    model = LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=32, tensorboard_log=str(tmp_path), seed=0)
+    model = LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=32, n_episodes=None, tensorboard_log=str(tmp_path),
+                 seed=0)
     model.learn(128, progress_bar=True)
     assert list(tmp_path.glob("LAPG_1/events.out.tfevents.*"))
 
@@ -72,7 +73,8 @@ class DictObsEnv(gym.Env):
 @pytest.mark.parametrize("sigma2", [0.0, "batch"])
 def test_multi_input_policy_on_dict_observations(sigma2) -> None:
     check_env(DictObsEnv())
-    model = LAPG("MultiInputPolicy", make_vec_env(DictObsEnv, n_envs=2, seed=0), n_steps=16, sigma2=sigma2, seed=0)
+    model = LAPG("MultiInputPolicy", make_vec_env(DictObsEnv, n_envs=2, seed=0), n_steps=16, n_episodes=None,
+                 sigma2=sigma2, seed=0)
     model.learn(16 * 2 * 3)
     assert model.communication.n_iterations == 3
     action, _ = model.predict(DictObsEnv.observation_space.sample())

@@ -77,7 +77,7 @@ def importance_terms(losses: np.ndarray, baseline: np.ndarray, episode: np.ndarr
     end = np.minimum.accumulate(np.where(last, position, length - 1)[:, ::-1], axis=1)[:, ::-1]
 
     def tensor(a: np.ndarray, dtype: th.dtype) -> th.Tensor:
-        return th.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
+        return th.as_tensor(np.array(a, order="C"), dtype=dtype, device=device)  # a copy: no negative strides
 
     return ImportanceTerms(tensor(losses, th.float64), tensor(baseline, th.float64), tensor(order, th.long),
                            tensor(start, th.long), tensor(end, th.long), tensor(episode >= 0, th.bool))

@@ -112,9 +112,9 @@ class EpisodeRollouts:
         """``(n_envs,)`` the number N_i of whole episodes sub-env i collects this iteration (``None``: a fixed
         ``n_steps``). Fixed before the iteration's first action, whatever its episodes turn out to be, so that the
         episodes kept are N_i independent episodes of θ^k (the condition for every baseline to be unbiased,
-        docs/algorithms.md). ``"auto"``: N_i = max(1, round(n_steps / L̄_i)), L̄_i the mean length of sub-env i's
+        docs/algorithms.md). ``"auto"``: N_i = max(1, ⌊n_steps / L̄_i⌋), L̄_i the mean length of sub-env i's
         episodes in the previous iteration (before the first: n_steps // T, T the env's episode cap, else 1), so
-        that an iteration holds about ``n_steps`` steps per sub-env, as with SB3's fixed ``n_steps``."""
+        that an iteration holds at most about ``n_steps`` steps per sub-env, as with SB3's fixed ``n_steps``."""
         if self.n_episodes is None:
             return None
         if self.n_episodes != "auto":
@@ -123,8 +123,14 @@ class EpisodeRollouts:
         lengths = getattr(self, "episode_lengths", None)
         if lengths is None or len(lengths) != n_envs:
             return np.full(n_envs, first, dtype=np.int64)
-        lengths = np.asarray(lengths, dtype=np.float64)  # 0: not measured yet (a learner's state before its first)
-        sized = np.clip(np.rint(self.n_steps / np.maximum(lengths, 1.0)), 1, self.n_steps)
+        try:  # from a file, maybe: a number in [0, MAX_N_STEPS] per sub-env (0: not measured yet)
+            lengths = np.asarray(lengths, dtype=np.float64)
+        except (TypeError, ValueError):
+            lengths = np.full(1, np.nan)
+        if lengths.shape != (n_envs,) or not (np.isfinite(lengths) & (lengths >= 0) & (lengths <= MAX_N_STEPS)).all():
+            raise ValueError(f"episode_lengths={short(getattr(self, 'episode_lengths', None))} is invalid: one mean "
+                             f"episode length in [0, {MAX_N_STEPS}] per sub-env ({n_envs})")
+        sized = np.clip(np.floor(self.n_steps / np.maximum(lengths, 1.0)), 1, self.n_steps)  # N·L̄ ≤ n_steps
         return np.where(lengths > 0, sized, first).astype(np.int64)
 
     def rollout_cap(self, targets: np.ndarray, n_rollout_steps: int) -> int:
@@ -231,12 +237,13 @@ class EpisodeRollouts:
             self._warned.add("no_episode")
             warnings.warn(f"sub-env {int(np.flatnonzero(no_episode)[0])} completed no episode in its "
                           f"n_steps={self.n_steps} steps: its gradient uses one truncated episode. Raise n_steps "
-                          "to a multiple of the episode length, or set n_episodes", stacklevel=find_user_stacklevel())
+                          "to a multiple of the episode length, or leave n_episodes at 'auto' (the default)",
+                          stacklevel=find_user_stacklevel())
         elif (dropped > 0.25).any() and "dropped" not in self._warned:
             self._warned.add("dropped")
             warnings.warn(f"{dropped.max():.0%} of a learner's steps belong to an episode cut by the end of the "
                           f"rollout and are dropped (n_steps={self.n_steps}); choose n_steps as a multiple of the "
-                          "episode length, or set n_episodes to collect whole episodes",
+                          "episode length, or leave n_episodes at 'auto' (the default) to collect whole episodes",
                           stacklevel=find_user_stacklevel())
 
 

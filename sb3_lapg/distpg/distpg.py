@@ -26,14 +26,15 @@ class DistPG(AggregatedPolicyGradient):
     :param learning_rate: the stepsize α (a float or a schedule of the remaining progress). The default 3e-3 is
         chosen for the default Adam optimizer (docs/benchmarks.md); with SGD a stepsize only has meaning relative to
         the reward scale (the paper's 0.01 with rewards × 0.3 is the same run as 0.003)
-    :param n_steps: steps per learner per iteration, N·T (see :class:`~sb3_lapg.LAPG`)
+    :param n_steps: about this many steps per learner per iteration, in whole episodes (see :class:`~sb3_lapg.LAPG`)
     :param gamma: the discount factor γ of the losses
     :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
     :param baseline: ``False``, ``True``/``"leave_one_out"`` or ``"critic"`` (see :class:`~sb3_lapg.LAPG`)
     :param critic_kwargs: the local critics' settings (see :class:`~sb3_lapg.LAPG`)
     :param setting: ``"auto"``, ``"parallel"`` or ``"multi_agent"`` (see :class:`~sb3_lapg.LAPG`)
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
-    :param n_episodes: collect exactly N whole episodes per sub-env per iteration (see :class:`~sb3_lapg.LAPG`)
+    :param n_episodes: ``"auto"`` (default), N or ``None``: whole episodes per sub-env and iteration (see
+        :class:`~sb3_lapg.LAPG`)
     :param stats_window_size: window size for the rollout logging (episodes)
     :param tensorboard_log: the log location for TensorBoard (if None, no logging)
     :param policy_kwargs: additional arguments for the policy; the default optimizer is Adam (the paper's is

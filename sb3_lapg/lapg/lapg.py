@@ -37,7 +37,7 @@ class LAPG(AggregatedPolicyGradient):
     ``"MultiAgentPolicy"``, the agents (multi-agent RL, eq. (3)). Uploads are recorded in ``model.communication``.
 
     Paper symbols ↔ arguments: M = number of learners (``model.n_learners``); α = ``learning_rate``;
-    N·T = ``n_steps`` (N episodes of at most T steps; T is the env's time limit); γ = ``gamma``; D = ``D``;
+    N·T ≈ ``n_steps`` (N whole episodes of at most T steps; T is the env's time limit); γ = ``gamma``; D = ``D``;
     ξ = ``xi``; σ²_m = ``sigma2``; c_σ (the constant 6 of eq. (15)) = ``sigma2_coef``; ℓ_m = −(learner m's reward).
 
     :param policy: the policy model (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``,
@@ -47,9 +47,8 @@ class LAPG(AggregatedPolicyGradient):
     :param learning_rate: the stepsize α (a float or a schedule of the remaining progress). The default 3e-3 is
         chosen for the default Adam optimizer (docs/benchmarks.md); with SGD a stepsize only has meaning relative to
         the reward scale (the paper's 0.01 with rewards × 0.3 is the same run as 0.003)
-    :param n_steps: steps per learner per iteration, N·T (default 500: whole episodes of CartPole-v1 and
-        Acrobot-v1); a trailing episode cut by the rollout is dropped (kept only when it is a learner's only
-        episode), so choose a multiple of the episode length T
+    :param n_steps: about this many steps per learner per iteration, in whole episodes (N·T, default 500); with
+        ``n_episodes=None`` exactly this many, the trailing episode cut by the rollout dropped
     :param gamma: the discount factor γ of the losses
     :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
     :param baseline: a baseline subtracted from each weight, local to the learner, unbiased, not in the paper:
@@ -107,10 +106,14 @@ class LAPG(AggregatedPolicyGradient):
     :param setting: ``"auto"`` (multi-agent for an agent-grouped VecEnv, else parallel), ``"parallel"`` or
         ``"multi_agent"``
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
-    :param n_episodes: collect exactly N whole episodes per sub-env per iteration, as the paper samples N episodes
-        (for variable-length environments); ``n_steps`` then caps the steps per sub-env. ``None`` (default): a
-        fixed ``n_steps`` per sub-env, the trailing cut episode dropped. In the multi-agent setting a sub-env's
-        episodes are its world copy's, so learner m gets N episodes per copy
+    :param n_episodes: how many whole episodes each sub-env collects per iteration, fixed before the iteration so
+        that every baseline stays unbiased (docs/algorithms.md, Whole episodes). ``"auto"`` (default):
+        N = n_steps / (the sub-env's mean episode length in the last iteration), rounded, at least 1 (at the first
+        iteration n_steps // T); the rollout buffer grows as far as the episodes need, up to N·T. An integer N:
+        exactly N, as the paper samples N episodes, ``n_steps`` then the cap. ``None``: a fixed ``n_steps`` per
+        sub-env, the trailing cut episode dropped (the default before; biased, its expectation depends on which
+        episodes the cut drops). In the multi-agent setting a sub-env's episodes are its world copy's, so learner m
+        gets N episodes per copy
     :param stats_window_size: window size for the rollout logging (episodes)
     :param tensorboard_log: the log location for TensorBoard (if None, no logging)
     :param policy_kwargs: additional arguments for the policy; the default optimizer is Adam (the paper's Section V
