@@ -24,7 +24,7 @@ BIAS = th.tensor([0.1, -0.1])
 def tabular_model(model_class, estimator: str, lr: float = 0.05, **kwargs):
     env = LearnerRewardScale(DummyVecEnv([TabularMDP for _ in SCALES]), SCALES)
     model = model_class("MlpPolicy", env, learning_rate=lr, n_steps=HORIZON * N_EPISODES, gamma=0.9,
-                        estimator=estimator, baseline="critic", seed=3,
+                        n_episodes=N_EPISODES, estimator=estimator, baseline="critic", seed=3,
                         policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD,
                                            optimizer_kwargs=dict(momentum=0.0)),
                         critic_kwargs=dict(net_arch=[], time_feature=False, leave_one_out=False, time_left=False,

@@ -46,7 +46,8 @@ M = 2
 N_STEPS = 64
 ITERATIONS = 6
 EVERY = 2
-BASE_HP = [*PAPER, *PAPER_RULE, f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1"]
+# n_episodes=null: the critic's state alone (with "auto" a learner's local state also holds its mean episode length)
+BASE_HP = [*PAPER, *PAPER_RULE, f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1", "n_episodes=null"]
 CRITIC_HP = [*BASE_HP, "baseline=critic", 'critic_kwargs={"net_arch": [16], "n_epochs": 3}']
 # a critic of [16] on CartPole's 4 inputs, the time feature and the loss feature with its flag: 7·16 + 16 + 16 + 1 =
 # 145 parameters, 2 tensors per layer, and the target scale: S = 3 · 145 + 4 + 1

@@ -20,6 +20,7 @@ def test_one_iteration_equals_exact_gradient(estimator: str) -> None:
     model = DistPG(
         "MlpPolicy", env, learning_rate=lr, n_steps=HORIZON * N_EPISODES, gamma=gamma, estimator=estimator,
         policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.0)), seed=3,
+        n_episodes=N_EPISODES,  # episodes of exactly HORIZON steps, which the env does not announce
     )
     net = model.policy.action_net
     with th.no_grad():  # a non-uniform starting policy, so the gradient is not special

@@ -246,3 +246,18 @@ def test_per_learner_diagnostics_reach_tensorboard(tmp_path) -> None:
         age = 0 if uploaded else age + 1
         expected.append(age)
     assert staleness == expected and np.array_equal(model.communication.staleness[1], expected[-1])
+
+
+def test_a_torchrun_checkpoint_of_an_earlier_release_resumes_only_with_its_fixed_n_steps() -> None:
+    """Fingerprints written before the whole-episode default have no ``n_episodes``: they sampled a fixed n_steps
+    (unless their hyper-parameters named n_episodes), so a resume must ask for it (``n_episodes:null``)."""
+    from sb3_lapg.config import ConfigError
+    from sb3_lapg.torchrun.controller import _check_same_run
+
+    old = {"algo": "'lapg'", "hyperparams": "{'n_steps': 64, 'xi': 1}"}
+    same = {"algo": "'lapg'", "hyperparams": "{'n_steps': 64, 'xi': 1}", "n_episodes": "None"}
+    _check_same_run(old, same, "ckpt")
+    with pytest.raises(ConfigError, match="n_episodes='auto' differs from the checkpoint's n_episodes=None"):
+        _check_same_run(old, {**same, "n_episodes": "'auto'"}, "ckpt")
+    named = {"algo": "'lapg'", "hyperparams": "{'n_steps': 64, 'n_episodes': 4}"}
+    _check_same_run(named, {"algo": "'lapg'", "hyperparams": "{'n_steps': 64}", "n_episodes": "4"}, "ckpt")

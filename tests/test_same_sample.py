@@ -52,7 +52,8 @@ ANCHORS = th.stack([flat(*t) for t in TARGETS])
 def sampled() -> LAPG:
     """One rollout of N episodes per learner under θ^k (learner m's loss scaled by c_m), reused by every test."""
     env = LearnerRewardScale(DummyVecEnv([TabularMDP for _ in SCALES]), SCALES)
-    model = LAPG("MlpPolicy", env, n_steps=HORIZON * N_EPISODES, gamma=GAMMA, innovation="same_sample",
+    model = LAPG("MlpPolicy", env, n_steps=HORIZON * N_EPISODES, n_episodes=N_EPISODES, gamma=GAMMA,
+                 innovation="same_sample",
                  baseline="critic", seed=3, critic_kwargs=dict(net_arch=[], time_feature=False, leave_one_out=False,
                                                                time_left=False, loss_feature=False),
                  policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.0)))

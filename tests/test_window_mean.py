@@ -67,7 +67,7 @@ def _tabular_model(**kwargs) -> LAPG:
     env = LearnerRewardScale(DummyVecEnv([TabularMDP for _ in SCALES]), SCALES)
     # ξ huge: the test never passes, so only the staleness bound makes a learner upload (windows of 1 to 3)
     model = LAPG("MlpPolicy", env, n_steps=HORIZON * N_EPISODES, gamma=GAMMA, baseline="none", upload="window_mean",
-                 xi=1e9, max_staleness=2, learning_rate=2.0, seed=5,
+                 n_episodes=N_EPISODES, xi=1e9, max_staleness=2, learning_rate=2.0, seed=5,
                  policy_kwargs=dict(net_arch=[], optimizer_class=th.optim.SGD, optimizer_kwargs=dict(momentum=0.0)),
                  **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[]))

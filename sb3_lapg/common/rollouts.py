@@ -119,7 +119,8 @@ class EpisodeRollouts:
             return None
         if self.n_episodes != "auto":
             return np.full(n_envs, int(self.n_episodes), dtype=np.int64)
-        first = max(1, self.n_steps // max(1, self._episode_cap()))
+        cap = self._episode_cap()  # T; 0: the env names none, and one episode is all that surely fits
+        first = max(1, self.n_steps // cap) if cap else 1
         lengths = getattr(self, "episode_lengths", None)
         if lengths is None or len(lengths) != n_envs:
             return np.full(n_envs, first, dtype=np.int64)
