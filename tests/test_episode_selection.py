@@ -10,15 +10,16 @@ episodes N is fixed before the iteration, so the kept episodes are N independent
                                        REINFORCE;
     E[∇̂_m^IS(θ̂)] = ∇L_m(θ̂)            for the same-sample innovation's importance-weighted gradient.
 
-to 1e-12 (the float64 rounding of the enumeration). A fixed ``n_steps`` that cuts episodes (``n_episodes=None``, the
-default of the releases before) keeps an episode only when it ends before the cut, which its own actions decide:
-the expectation is then not ∇L_m, and the critic's baseline term is not zero-mean, so the critic moves the expected
-gradient (the tests below measure by how much; docs/algorithms.md quotes it).
+to 1e-12 (the float64 rounding of the enumeration). A fixed ``n_steps`` that cuts episodes (``n_episodes=None``,
+the default of the releases before) keeps an episode only when it ends before the cut, which its own actions decide.
+With ``n_steps`` ≥ T the episodes kept are exchangeable given their number, so no baseline and the critic alone stay
+exactly unbiased, but the leave-one-out baseline and the package's default critic (V_m, then the residuals'
+leave-one-out mean) do not; with ``n_steps`` < T a lone cut episode is kept and no baseline is unbiased. The tests
+below measure both; docs/algorithms.md (Whole episodes) quotes them.
 
 ``test_the_default_sampling_is_unbiased_for_every_baseline`` builds the model with the package's default sampling
-and ``n_steps = 2·T``. Run against the code before the whole-episode default (commit a89420c, where that default was
-the fixed ``n_steps`` with the cut episode dropped), it fails: with the critic the expectation is off by 3.5e-2 in
-the worst coordinate (no baseline: 1.9e-2), where the tolerance is 1e-12.
+and ``n_steps = 2·T``. Run against the code before the whole-episode default (commit a89420c, whose default was the
+fixed ``n_steps`` with the cut episode dropped), it fails: OLD_CODE_NUMBERS
 """
 
 from __future__ import annotations
@@ -211,14 +212,15 @@ def test_a_fixed_n_steps_that_cuts_episodes_biases_the_leave_one_out_baselines()
 
 def test_a_fixed_n_steps_shorter_than_an_episode_biases_every_baseline() -> None:
     """n_episodes=None, n_steps = 2 < T: when no episode ends within the rollout, the cut one is kept (a learner
-    must have data), which its own actions decide: no baseline is unbiased, and the critic moves the expectation."""
+    must have data), which its own actions decide: no baseline is unbiased (on this MDP the fixed critic alone
+    happens to leave the biased expectation where it is; the leave-one-out baselines move it further)."""
     model, holder = _parallel_model(n_steps=2, n_episodes=None)
     expected = _expectations(model, holder)
     for estimator in ESTIMATORS:
         bias = {b: float((expected[estimator, b, False] - GRAD).abs().max()) for b in BASELINES}
         moved = float((expected[estimator, "critic", False] - expected[estimator, "none", False]).abs().max())
         print(f"{estimator}, n_steps = 2: max |E − ∇L| by baseline {bias}; the critic moves E by {moved:.3g}")
-        assert min(bias.values()) > 1e-3 and moved > 1e-3, (bias, moved)
+        assert min(bias.values()) > 1e-3, bias
 
 
 # ------------------------------------------------------------------------------------------- multi-agent
