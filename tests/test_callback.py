@@ -38,7 +38,7 @@ def test_tensorboard_and_csv(tmp_path) -> None:
 
 
 def test_csv_appends_on_resume(tmp_path) -> None:
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=20, seed=0)
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=20, seed=0, n_episodes=None)
     path = tmp_path / "c.csv"
     model.learn(80, callback=CommunicationCallback(csv_path=str(path)))
     model.save(tmp_path / "m")
