@@ -17,9 +17,15 @@ exactly unbiased, but the leave-one-out baseline and the package's default criti
 leave-one-out mean) do not; with ``n_steps`` < T a lone cut episode is kept and no baseline is unbiased. The tests
 below measure both; docs/algorithms.md (Whole episodes) quotes them.
 
-``test_the_default_sampling_is_unbiased_for_every_baseline`` builds the model with the package's default sampling
-and ``n_steps = 2·T``. Run against the code before the whole-episode default (commit a89420c, whose default was the
-fixed ``n_steps`` with the cut episode dropped), it fails: OLD_CODE_NUMBERS
+``test_the_default_sampling_is_unbiased_where_a_fixed_n_steps_was_not`` builds the model with the package's default
+sampling and ``n_steps = 4``. Run against the code before the whole-episode default (commit a89420c, whose default
+was the fixed ``n_steps`` with the cut episode dropped; the old code with this file's ``tests/enumeration.py``), it
+fails: the leave-one-out baseline is off by 0.083 (G(PO)MDP) and 0.096 (REINFORCE) in the worst coordinate, the
+default critic (V, then the residuals' leave-one-out mean) by 0.0055 and 0.016, where the tolerance is 1e-12 and
+the largest coordinate of ∇L is 0.32. No baseline and the critic alone stay exact there too (to 9e-9: that code
+has float32 weights only), as the exchangeability above says. The same check with T = 2 (``n_steps = 4``) finds no
+bias for any baseline on the old code: whether leave-one-out is biased under a fixed ``n_steps`` depends on the task,
+which is why the default no longer relies on it.
 """
 
 from __future__ import annotations
@@ -157,6 +163,17 @@ def test_the_default_sampling_is_unbiased_for_every_baseline(default_sampling: d
     errors = _worst(default_sampling, GRAD, keys)
     assert max(errors.values()) < TOL, errors
     assert float(GRAD.abs().max()) > 0.1  # a gradient worth estimating
+
+
+def test_the_default_sampling_is_unbiased_where_a_fixed_n_steps_was_not() -> None:
+    """The default sampling with n_steps = 4 (here one whole episode per iteration, 4 // T): every baseline ×
+    estimator is exactly ∇L. Before the whole-episode default this construction sampled a fixed n_steps = 4 and the
+    test failed there (see the module docstring)."""
+    model, holder = _parallel_model(n_steps=4)
+    expected = _expectations(model, holder)
+    assert abs(expected["mass"] - 1.0) < 1e-12
+    errors = _worst(expected, GRAD, [(e, b, p) for e in ESTIMATORS for b in BASELINES for p in (False, True)])
+    assert max(errors.values()) < TOL, errors
 
 
 def test_the_same_sample_innovation_is_unbiased_under_the_default_sampling(default_sampling: dict) -> None:
