@@ -75,8 +75,8 @@ def test_compare_smoke(entry: str, tmp_path, capsys) -> None:
     per_iteration = n_steps * exp.make_env(0).num_envs
     argv = ["compare", "--env", entry, "-n", str(2 * per_iteration), "-f", str(tmp_path), "--log-every", "0",
             "-conf", f"{CONF}/distpg.yml", f"{CONF}/lapg.yml"]
-    if n_steps != exp.n_steps:
-        argv += ["-params", f"n_steps:{n_steps}"]
+    if n_steps != exp.n_steps:  # a fixed n_steps (n_episodes:null), so that the budget is exactly two iterations
+        argv += ["-params", f"n_steps:{n_steps}", "n_episodes:null"]
     assert main(argv) == 0
     assert capsys.readouterr().out.count(f"| {entry} |") == 2
     for algo in ("distpg", "lapg"):
