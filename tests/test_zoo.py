@@ -86,7 +86,8 @@ def test_rl_zoo_trains_distpg_multi_agent(tmp_path) -> None:
 
 
 def test_rl_zoo_trains_an_env_id_entry(tmp_path) -> None:
-    model = LAPG.load(zoo_train(tmp_path, "lapg", "CartPole-v1", 500, "-params", "n_steps:100"))
+    model = LAPG.load(zoo_train(tmp_path, "lapg", "CartPole-v1", 500, "-params", "n_steps:100",
+                                 "n_episodes:None"))  # exactly n_steps: a 500-step budget is one iteration
     assert model.n_learners == 5 and model.communication.n_iterations == 1 and model.n_steps == 100
 
 
@@ -183,8 +184,8 @@ def test_entries_are_checked_as_sb3_lapg_train_checks_them(tmp_path, capsys) -> 
 def test_frequencies_count_whole_iterations_and_uploads_are_logged(tmp_path) -> None:
     # iteration = 5 learners x n_steps 200 = 1000 env steps; RL Zoo alone would evaluate every 300 // 5 = 60 calls
     with pytest.warns(IterationFrequencyWarning, match=r"--eval-freq 300 is smaller than one iteration"):
-        path = zoo_train(tmp_path, "lapg", "CartPole-v1", 3000, "-params", "n_steps:200", "--eval-freq", "300",
-                         "--eval-episodes", "1", "--save-freq", "2000")
+        path = zoo_train(tmp_path, "lapg", "CartPole-v1", 3000, "-params", "n_steps:200", "n_episodes:None",
+                         "--eval-freq", "300", "--eval-episodes", "1", "--save-freq", "2000")
     run = os.path.dirname(path)
     evaluations = np.load(os.path.join(run, "evaluations.npz"))
     np.testing.assert_array_equal(evaluations["timesteps"], [1000, 2000, 3000])  # once per iteration
@@ -200,12 +201,12 @@ def test_frequencies_count_whole_iterations_and_uploads_are_logged(tmp_path) -> 
 
 def test_a_budget_below_one_iteration_warns(tmp_path) -> None:
     with pytest.warns(IterationFrequencyWarning, match=r"-n 300 is smaller than one iteration .* one whole"):
-        path = zoo_train(tmp_path, "lapg", "CartPole-v1", 300, "-params", "n_steps:100")
+        path = zoo_train(tmp_path, "lapg", "CartPole-v1", 300, "-params", "n_steps:100", "n_episodes:None")
     assert LAPG.load(path).num_timesteps == 500
 
 
 def test_train_then_enjoy_without_rendering(tmp_path, capsys) -> None:
-    zoo_train(tmp_path, "distpg", "CartPole-v1", 1000, "-params", "n_steps:100")
+    zoo_train(tmp_path, "distpg", "CartPole-v1", 1000, "-params", "n_steps:100", "n_episodes:None")
     capsys.readouterr()
     assert cli(["enjoy", "--algo", "distpg", "--env", "CartPole-v1", "-f", str(tmp_path), "--no-render",
                 "-n", "300", "--seed", "1"]) == 0
@@ -220,7 +221,7 @@ def test_enjoy_refuses_a_multi_agent_entry_in_one_line(tmp_path, capsys) -> None
 
 
 def _record(tmp_path, *extra: str) -> list[str]:
-    zoo_train(tmp_path, "lapg", "CartPole-v1", 500, "-params", "n_steps:100")
+    zoo_train(tmp_path, "lapg", "CartPole-v1", 500, "-params", "n_steps:100", "n_episodes:None")
     out = tmp_path / "videos"
     assert cli(["record_video", "--algo", "lapg", "--env", "CartPole-v1", "-f", str(tmp_path), "-n", "30",
                 "-o", str(out), *extra]) == 0
