@@ -256,7 +256,8 @@ def test_multi_agent_batched_pass_equals_a_loop_over_learners_and_episodes(per_e
     """Cooperative Navigation, 3 agents, 3 copies whose episodes interleave in the batch: the batched ∇̂_m^IS(θ̂_m)
     (one group of every copy's samples, or one group per episode) equals the per-learner, per-episode loop."""
     env = cooperative_navigation_v0.agent_vec_env(n_copies=3, N=3, max_cycles=7)
-    model = LAPG("MultiAgentPolicy", env, n_steps=25, gamma=GAMMA, seed=1, innovation="same_sample", is_clip=2.0,
+    model = LAPG("MultiAgentPolicy", env, n_steps=25, n_episodes=None, gamma=GAMMA, seed=1, innovation="same_sample",
+                 is_clip=2.0,
                  baseline=False,  # the reference loop has no baseline
                  sigma2="batch" if per_episode else 0.0, policy_kwargs=dict(net_arch=[8]))
     model.collect_round()
@@ -271,7 +272,7 @@ def test_multi_agent_batched_pass_equals_a_loop_over_learners_and_episodes(per_e
 
 # ------------------------------------------------------------------------------- state and errors
 def _cartpole(**kwargs) -> LAPG:
-    return LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=64, learning_rate=0.002, xi=1, seed=4,
+    return LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=64, n_episodes=None, learning_rate=0.002, xi=1, seed=4,
                 innovation="same_sample", **kwargs)
 
 
@@ -316,7 +317,7 @@ def test_a_file_without_anchors_cannot_resume(tmp_path) -> None:
 ])
 def test_bad_option_values_are_named(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
-        LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=8, **kwargs)
+        LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=8, n_episodes=None, **kwargs)
 
 
 def test_config_types_and_anchor_checks() -> None:

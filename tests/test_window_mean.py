@@ -107,7 +107,8 @@ def test_uploaded_window_mean_is_unbiased_for_the_mean_exact_gradient_of_its_win
 def test_upload_is_the_mean_of_the_fresh_gradients_since_the_last_upload(innovation: str) -> None:
     """The controller's ∇̂_m(θ̂_m) after an upload at k is the mean of learner m's fresh gradients of the window
     (computed here in float64); silent learners keep theirs; the window count is the learner's staleness."""
-    model = LAPG("MlpPolicy", "CartPole-v1", n_envs=3, n_steps=64, xi=0.5 if innovation == "stale" else 0.05,
+    model = LAPG("MlpPolicy", "CartPole-v1", n_envs=3, n_steps=64, n_episodes=None,
+                 xi=0.5 if innovation == "stale" else 0.05,
                  innovation=innovation, upload="window_mean", max_staleness=3, seed=2)
     model.set_logger(Logger(folder=None, output_formats=[]))
     _, fresh, uploads, lagged = _record(model, 8)
@@ -134,7 +135,8 @@ def test_upload_is_the_mean_of_the_fresh_gradients_since_the_last_upload(innovat
 def test_multi_agent_windows_follow_the_uploads() -> None:
     """In the multi-agent setting the learners are the agents: their windows are the rows of the joint model."""
     env = cooperative_navigation_v0.agent_vec_env(N=2, max_cycles=10, reward_coefs=[1.0, 0.2])
-    model = LAPG("MultiAgentPolicy", env, n_steps=40, xi=0.3, innovation="same_sample", upload="window_mean", seed=1)
+    model = LAPG("MultiAgentPolicy", env, n_steps=40, n_episodes=None, xi=0.3, innovation="same_sample",
+                 upload="window_mean", seed=1)
     model.set_logger(Logger(folder=None, output_formats=[]))
     _, fresh, uploads, lagged = _record(model, 6)
     assert model._window_sum.shape == (2, model.n_params) and not uploads[1:].all(), uploads
@@ -148,7 +150,7 @@ def test_multi_agent_windows_follow_the_uploads() -> None:
 
 
 def _cartpole() -> LAPG:
-    return LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=64, xi=0.05, innovation="same_sample",
+    return LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=64, n_episodes=None, xi=0.05, innovation="same_sample",
                 upload="window_mean", seed=4)
 
 
@@ -212,7 +214,7 @@ def test_bad_values_are_named_and_local_states_are_checked() -> None:
     from sb3_lapg.config import check_hyperparam
 
     with pytest.raises(ValueError, match=r"upload='mean' is invalid: allowed values are \['fresh', 'window_mean'\]"):
-        LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=8, upload="mean")
+        LAPG("MlpPolicy", "CartPole-v1", n_envs=2, n_steps=8, n_episodes=None, upload="mean")
     with pytest.raises(ValueError, match="upload=3 is invalid: it must be a string"):
         check_hyperparam("upload", 3)
     model = _cartpole()
