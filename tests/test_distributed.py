@@ -37,9 +37,10 @@ PAPER = ["baseline=false", 'policy_kwargs={"optimizer_class": "SGD", "optimizer_
 # the paper's rule (the package defaults are the same-sample test and the window-mean upload)
 PAPER_RULE = ["innovation=stale", "upload=fresh"]
 LAPG_HP = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=1", *PAPER, *PAPER_RULE]
-# the same-sample innovation is smaller (the batch's noise cancels): xi = 0.1 makes it both upload and skip
+# the same-sample innovation is smaller (the batch's noise cancels): xi = 0.1 makes it both upload and skip, with the
+# fixed n_steps sampling it was chosen with (n_episodes=null; LAPG_HP runs the default whole episodes)
 SAME_SAMPLE_BASE = [f"n_steps={N_STEPS}", "learning_rate=0.002", "xi=0.1", "innovation=same_sample", "is_clip=5",
-                    *PAPER]
+                    *PAPER, "n_episodes=null"]
 SAME_SAMPLE_HP = [*SAME_SAMPLE_BASE, "upload=fresh"]
 RUN_TIMEOUT_S = 90
 
