@@ -234,7 +234,9 @@ def _replay(config, rollouts: list[list], initial_theta: th.Tensor, states: list
 ])
 def test_controller_equals_single_process_train(tmp_path: Path, algo: str, hp: list[str]) -> None:
     """Given the learners' rollouts, the distributed code's decisions and θ are those of LAPG/DistPG.train()."""
-    config = config_for(algo, tmp_path, hp=hp)
+    # the replay puts every learner's rollout in one (n_steps, M) buffer, so the rollouts must have one length: a
+    # fixed n_steps (whole episodes give every learner its own length)
+    config = config_for(algo, tmp_path, hp=[*hp, "n_episodes=null"])
     initial = Controller(config).model.parameter_vector()
     learners = [Learner(config, m) for m in range(M)]
     states = [learner.local_state() for learner in learners] if learners[0].local_state_size else None
