@@ -33,7 +33,7 @@ class DistPG(AggregatedPolicyGradient):
     :param learning_rate: the stepsize α (a float or a schedule of the remaining progress). The default 3e-3 is
         chosen for the default Adam optimizer (docs/benchmarks.md); with SGD a stepsize only has meaning relative to
         the reward scale (the paper's 0.01 with rewards × 0.3 is the same run as 0.003)
-    :param n_steps: steps per learner per iteration, N·T (see :class:`~sb3_lapg.LAPG`)
+    :param n_steps: about this many steps per learner per iteration, in whole episodes (see :class:`~sb3_lapg.LAPG`)
     :param gamma: the discount factor γ of the losses
     :param estimator: ``"gpomdp"`` (G(PO)MDP, eq. (9)) or ``"reinforce"``
     :param baseline: ``False``, ``True``/``"leave_one_out"`` or ``"critic"`` (see :class:`~sb3_lapg.LAPG`)
@@ -44,7 +44,8 @@ class DistPG(AggregatedPolicyGradient):
     :param error_feedback: whether each upload carries the earlier quantisation errors (default ``True``)
     :param setting: ``"auto"``, ``"parallel"`` or ``"multi_agent"`` (see :class:`~sb3_lapg.LAPG`)
     :param n_envs: number of learners M when ``env`` is an env id (default 5)
-    :param n_episodes: collect exactly N whole episodes per sub-env per iteration (see :class:`~sb3_lapg.LAPG`)
+    :param n_episodes: ``"auto"`` (default), N or ``None``: whole episodes per sub-env and iteration (see
+        :class:`~sb3_lapg.LAPG`)
     :param max_grad_norm: the aggregate step direction is rescaled to this norm when longer (default ``inf``: none;
         see :class:`~sb3_lapg.LAPG`)
     :param ent_coef: only 0 (see :class:`~sb3_lapg.LAPG`)
@@ -79,7 +80,7 @@ class DistPG(AggregatedPolicyGradient):
         error_feedback: bool = True,
         setting: str = "auto",
         n_envs: int | None = None,
-        n_episodes: int | None = None,
+        n_episodes: int | str | None = "auto",
         max_grad_norm: float = float("inf"),
         ent_coef: float = 0.0,
         stats_window_size: int = 100,
