@@ -33,7 +33,8 @@ def train(cls: type[AggregatedPolicyGradient], iterations: int, seed: int) -> Ag
                                env_kwargs=dict(max_episode_steps=100))
     # the paper's heavy-ball SGD, movement term and rule (docs/benchmarks.md, "LAPG vs DistPG on CartPole-v1")
     paper = dict(movement="step", innovation="stale", upload="fresh") if cls is LAPG else {}
-    model = cls("MlpPolicy", env, n_steps=1000, learning_rate=2.5e-3, baseline=True, seed=seed,
+    # N = 10 whole episodes per learner and iteration (n_steps = N·T caps them), as the paper samples
+    model = cls("MlpPolicy", env, n_steps=1000, n_episodes=10, learning_rate=2.5e-3, baseline=True, seed=seed,
                 policy_kwargs=dict(net_arch=[32, 32], optimizer_class=th.optim.SGD,
                                    optimizer_kwargs=dict(momentum=0.6)), **paper)
     progress = ProgressLine(cls.__name__, iterations, max(1, iterations // 10), "scaled return")
@@ -64,18 +65,22 @@ def main(argv: list[str] | None = None) -> int:
     for cls in (DistPG, LAPG):
         start = time.perf_counter()
         models[cls.__name__] = train(cls, args.iterations, args.seed)
-        print(f"{cls.__name__}: {args.iterations} iterations in {time.perf_counter() - start:.0f} s", flush=True)
+        done = models[cls.__name__].communication.n_iterations
+        print(f"{cls.__name__}: {done} iterations in {time.perf_counter() - start:.0f} s", flush=True)
     dist, lapg = models["DistPG"].communication, models["LAPG"].communication
+    # the budget is in env steps: whole episodes shorter than T leave room for more iterations than asked
+    shown = min(args.iterations, dist.n_iterations, lapg.n_iterations)
     print("\niteration | DistPG return | DistPG uploads | LAPG return | LAPG uploads  (return: mean over learners "
           "of c_m x episode length)")
-    for k in range(0, args.iterations, max(1, args.iterations // 10)):
+    for k in range(0, shown, max(1, shown // 10)):
         print(f"{k + 1:>9} | {dist.mean_returns[k]:>13.1f} | {dist.uploads_per_iteration[k]:>14} | "
               f"{lapg.mean_returns[k]:>11.1f} | {lapg.uploads_per_iteration[k]:>12}")
     for name, model in models.items():
         episodes = [info["l"] for info in model.ep_info_buffer]
         ledger = model.communication
         print(f"{name:>6}: final episode length {np.mean(episodes):6.1f} (max 100, random policy about 22), "
-              f"total uploads {ledger.total_uploads:4d} ({ledger.upload_fraction:.0%} of DistPG's)")
+              f"total uploads {ledger.total_uploads:4d} in {ledger.n_iterations} iterations "
+              f"({ledger.upload_fraction:.0%} of all learners every iteration)")
     return 0
 
 

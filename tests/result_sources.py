@@ -19,7 +19,7 @@ from sb3_lapg.callbacks import CommunicationCallback
 
 def write_callback_csv(path: Path) -> LAPG:
     """A CommunicationCallback CSV of 5 iterations of 3 learners."""
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=32, seed=0)
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=32, n_episodes=None, seed=0)
     model.learn(32 * 3 * 5, callback=CommunicationCallback(str(path)))
     return model
 

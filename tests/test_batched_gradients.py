@@ -12,7 +12,8 @@ from tests.reference import loop_gradients, one_round, raw_log_prob
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1"])
 @pytest.mark.parametrize("estimator", ["gpomdp", "reinforce"])
 def test_batched_equals_loop(env_id: str, estimator: str) -> None:
-    model = DistPG("MlpPolicy", make_vec_env(env_id, n_envs=4, seed=0), n_steps=60, estimator=estimator, seed=0)
+    model = DistPG("MlpPolicy", make_vec_env(env_id, n_envs=4, seed=0), n_steps=60, n_episodes=None,
+                   estimator=estimator, seed=0)
     params, step = one_round(model)
     batch = step.batch
     loop = loop_gradients(raw_log_prob(model), params, batch.observations, batch.actions, batch.weights)
@@ -38,7 +39,8 @@ class ToyMultiDiscrete(gym.Env):
 
 
 def test_batched_equals_loop_multidiscrete_with_episode_gradients() -> None:
-    model = LAPG("MlpPolicy", make_vec_env(ToyMultiDiscrete, n_envs=3, seed=1), n_steps=25, sigma2="batch", seed=1)
+    model = LAPG("MlpPolicy", make_vec_env(ToyMultiDiscrete, n_envs=3, seed=1), n_steps=25, n_episodes=None,
+                 sigma2="batch", seed=1)
     params, step = one_round(model)
     batch = step.batch
     assert batch.per_episode and batch.weights.shape[0] == 15  # one group per 5-step episode, 5 per learner
@@ -60,7 +62,7 @@ def test_episode_layout_gives_the_same_learner_gradients(setting: str) -> None:
             env, policy = make_vec_env("CartPole-v1", n_envs=3, seed=2), "MlpPolicy"
         else:
             env, policy = cooperative_navigation_v0.agent_vec_env(n_copies=3, N=2, max_cycles=7), "MultiAgentPolicy"
-        model = LAPG(policy, env, n_steps=120, sigma2=sigma2, seed=2)
+        model = LAPG(policy, env, n_steps=120, n_episodes=None, sigma2=sigma2, seed=2)
         return one_round(model)[1]  # same seed, same global RNG sequence: the same rollout
 
     plain, episodic = make(0.0), make("batch")

@@ -142,8 +142,9 @@ def test_bad_codec_options_name_the_argument() -> None:
 
 def _model(cls=LAPG, **kwargs):
     env = make_vec_env("CartPole-v1", n_envs=3, seed=0)
-    return cls("MlpPolicy", env, n_steps=200, seed=1, xi=0.5, **kwargs) if cls is LAPG else cls(
-        "MlpPolicy", env, n_steps=200, seed=1, **kwargs)
+    # a fixed n_steps per iteration (not whole episodes): the tests count iterations from the budget
+    return cls("MlpPolicy", env, n_steps=200, n_episodes=None, seed=1, xi=0.5, **kwargs) if cls is LAPG else cls(
+        "MlpPolicy", env, n_steps=200, n_episodes=None, seed=1, **kwargs)
 
 
 @pytest.mark.parametrize("innovation", ["stale", "same_sample"])

@@ -190,7 +190,7 @@ def test_only_the_controller_writes_the_run_directory(lapg_runs: dict[str, Path]
     """Learners write nothing into -f: the run directory holds the controller's files only."""
     logdir = lapg_runs["dist"]
     top = sorted(path.name for path in logdir.iterdir())
-    assert top == ["checkpoint.zip", "pids", "sb3", "traffic.csv"], top
+    assert top == [".lock", "checkpoint.zip", "pids", "sb3", "traffic.csv"], top  # .lock: the run lock
     assert sorted(path.name for path in (logdir / "pids").iterdir()) == ["rank0"]
 
 

@@ -161,7 +161,9 @@ def test_rogue_learner_with_the_secret_sending_1e20_does_not_stop_the_others(mod
     and θ equals a run in which that learner stopped answering at iteration 3: the others learn exactly as
     without it."""
     auth = MessageAuth(SECRET)
-    config = config_for(tmp_path / "run", n_learners=3, algo=algo, checkpoint_every=1)
+    # a fixed n_steps (not whole episodes): with it, learner 2 uploads at every iteration from 3 on, as counted below
+    hp = [*DISTPG_HP, "n_episodes=null"]
+    config = config_for(tmp_path / "run", n_learners=3, hp=hp, algo=algo, checkpoint_every=1)
     ctrl, exits = run_in_memory(config, {2: mode}, auth)
     err = capfd.readouterr().err
     complaints = [line for line in err.splitlines() if "learner 2 (rank 3) uploaded at iteration" in line]
@@ -171,13 +173,13 @@ def test_rogue_learner_with_the_secret_sending_1e20_does_not_stop_the_others(mod
     assert [r[:2] for r in model.communication.refused_uploads] == [(k, 2) for k in range(ROGUE_FROM,
                                                                                           ITERATIONS + 1)]
     assert not model.communication.uploads[ROGUE_FROM - 1:, 2].any()
-    reference = simulate(config_for(tmp_path / "reference", n_learners=3, algo=algo),
-                         drop={k: {2} for k in range(ROGUE_FROM, ITERATIONS + 1)})
+    reference = simulate(config_for(tmp_path / "reference", n_learners=3, hp=hp, algo=algo),
+                         lose={2: ROGUE_FROM})
     assert th.equal(model.parameter_vector(), reference.controller.model.parameter_vector())
     assert th.equal(model.lagged_gradients, reference.controller.model.lagged_gradients)
     state = [v for s in model.policy.optimizer.state.values() for v in s.values() if th.is_tensor(v)]
     assert all(bool(th.isfinite(v).all()) for v in state)
-    saved = Controller(config_for(tmp_path / "run", n_learners=3, algo=algo, resume=True),
+    saved = Controller(config_for(tmp_path / "run", n_learners=3, hp=hp, algo=algo, resume=True),
                        str(tmp_path / "run" / CHECKPOINT)).model
     assert th.equal(saved.parameter_vector(), model.parameter_vector())
     assert len(saved.communication.refused_uploads) == ITERATIONS - ROGUE_FROM + 1

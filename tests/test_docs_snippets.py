@@ -40,6 +40,7 @@ ELSEWHERE = {
     "python -m sphinx": "the docs build",
     "tensorboard": "TensorBoard itself",
     "OUT=": "a shell variable of the benchmark lines after it",
+    "RULES=": "a shell variable of the benchmark lines after it",
 }
 #: (file, first line of the snippet): why it cannot run on its own
 NOT_ALONE = {

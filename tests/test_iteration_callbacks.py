@@ -27,7 +27,9 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*(completed no episode|cut by t
 
 
 def make_model() -> LAPG:
-    return LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=N_ENVS, seed=0), n_steps=N_STEPS, seed=0)
+    # a fixed n_steps per iteration (not whole episodes): SB3's callbacks count env steps, iterations are n_steps·M
+    return LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=N_ENVS, seed=0), n_steps=N_STEPS, n_episodes=None,
+                seed=0)
 
 
 def theta_after(iterations: int) -> th.Tensor:

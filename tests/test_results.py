@@ -98,7 +98,7 @@ def test_rl_zoo_args_are_read_as_data_only(tmp_path) -> None:
 
 def test_the_zoo_shims_communication_csv_wins_over_its_evaluations(sources, tmp_path) -> None:
     save_path = tmp_path / "lapg" / "CartPole-v1_1"
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=32, seed=0)
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=32, n_episodes=None, seed=0)
     model.learn(32 * 2 * 3, callback=CommunicationCallback(str(save_path / "communication.csv")))
     np.savez(save_path / "evaluations.npz", timesteps=np.array([64]), results=np.array([[1.0]]))
     (run,) = read_results(str(tmp_path))

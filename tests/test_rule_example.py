@@ -53,12 +53,12 @@ class EveryOtherPG(AggregatedPolicyGradient):
 
 def test_the_example_rule_trains_saves_and_resumes(tmp_path) -> None:
     env = make_vec_env("CartPole-v1", n_envs=3, seed=0)
-    model = EveryOtherPG("MlpPolicy", env, n_steps=50, seed=0).learn(50 * 3 * 5)
+    model = EveryOtherPG("MlpPolicy", env, n_steps=50, n_episodes=None, seed=0).learn(50 * 3 * 5)
     uploads = model.communication.uploads
     np.testing.assert_array_equal(uploads.all(axis=1), [True, False, True, False, True])
     assert not uploads[1::2].any() and model.rule.rounds[0] == 5
     model.save(tmp_path / "every_other")
-    loaded = EveryOtherPG.load(tmp_path / "every_other", env=env)
+    loaded = EveryOtherPG.load(tmp_path / "every_other", env=env, trusted=True)
     assert loaded.rule.rounds[0] == 5 and loaded.rule.period == 2
     loaded.learn(50 * 3, reset_num_timesteps=False)
     assert not loaded.communication.uploads[-1].any()  # iteration 6: silent, as the count says
@@ -68,9 +68,9 @@ def test_the_example_rule_trains_saves_and_resumes(tmp_path) -> None:
 
 def test_the_example_rules_hyperparameter_is_one_value(tmp_path) -> None:
     env = make_vec_env("CartPole-v1", n_envs=2, seed=0)
-    model = EveryOtherPG("MlpPolicy", env, n_steps=50, seed=0)
+    model = EveryOtherPG("MlpPolicy", env, n_steps=50, n_episodes=None, seed=0)
     model.save(tmp_path / "m")
-    loaded = EveryOtherPG.load(tmp_path / "m", env=env, custom_objects={"period": 3})
+    loaded = EveryOtherPG.load(tmp_path / "m", env=env, custom_objects={"period": 3}, trusted=True)
     assert loaded.rule.period == 3
     loaded.learn(50 * 2 * 4)
     np.testing.assert_array_equal(loaded.communication.uploads.all(axis=1), [True, False, False, True])

@@ -206,7 +206,8 @@ def test_oversized_and_binary_files_are_refused(tmp_path: Path) -> None:
 def test_long_values_are_shortened_in_messages(tmp_path: Path, extra: str, size: int) -> None:
     with pytest.raises(ConfigError) as info:
         load_experiment(conf(tmp_path, extra.format("A" * size)), ENTRY, "lapg")
-    assert len(str(info.value)) < 600 and "AAAA" in str(info.value)
+    # the value is shortened; the rest of the line is the list of allowed keys
+    assert len(str(info.value)) < 800 and "AAAA" in str(info.value)
 
 
 # --------------------------------------------------------------------------- item 4: types, sizes, OS errors

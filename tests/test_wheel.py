@@ -141,7 +141,7 @@ def test_the_core_install_has_no_extra(installed) -> None:
 def test_cli_trains_with_the_packaged_config(installed) -> None:
     result = installed.run(installed.bin("sb3-lapg"), "train", "--algo", "lapg", "--env", "CartPole-v1",
                            "-n", "3000", "-f", "logs")
-    assert re.search(r"CartPole-v1 lapg-gpomdp seed 0: trained, 1 iterations?\b", result.stdout)
+    assert re.search(r"CartPole-v1 lapg-gpomdp seed 0: trained, \d+ iterations?\b", result.stdout)
     assert os.path.exists(os.path.join(installed.work, "logs", "CartPole-v1", "lapg-gpomdp", "seed0", "model.zip"))
 
 

@@ -24,7 +24,7 @@ def _scalars(folder, tag: str) -> list[tuple[int, float]]:
 def test_tensorboard_and_csv_at_the_same_step(tmp_path, log_interval: int) -> None:
     """comm/* of iteration k reach TensorBoard at iteration k's ``timesteps`` (the CSV's), not at k + 1's."""
     pytest.importorskip("tensorboard")
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=32, seed=0,
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=3, seed=0), n_steps=32, n_episodes=None, seed=0,
                  tensorboard_log=str(tmp_path / "tb"))
     path = tmp_path / "comm.csv"
     model.learn(32 * 3 * 6, callback=CommunicationCallback(str(path)), log_interval=log_interval)
@@ -50,7 +50,7 @@ def test_a_linear_schedule_ends_at_zero_not_below(tmp_path, model_class) -> None
         seen.append(progress)
         return 1e-3 * progress
 
-    model = model_class("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, seed=0,
+    model = model_class("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, n_episodes=None, seed=0,
                         learning_rate=schedule, tensorboard_log=str(tmp_path))
     model.learn(16 * 2 * 3 + 5)  # 4 iterations; progress_remaining after the last is 1 − 128/101 < 0
     assert model.communication.n_iterations == 4
@@ -60,7 +60,7 @@ def test_a_linear_schedule_ends_at_zero_not_below(tmp_path, model_class) -> None
 
 
 def test_a_schedule_that_goes_negative_is_named() -> None:
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, seed=0,
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, n_episodes=None, seed=0,
                  learning_rate=lambda progress: progress - 0.6)
     with pytest.raises(ValueError, match=r"learning_rate: the schedule gave -0\.\d+ at progress_remaining .* >= 0"):
         model.learn(16 * 2 * 4)
@@ -68,7 +68,7 @@ def test_a_schedule_that_goes_negative_is_named() -> None:
 
 
 def test_the_ledger_has_the_iterations_its_repr_shows() -> None:
-    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, seed=0)
+    model = LAPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=16, n_episodes=None, seed=0)
     model.learn(16 * 2 * 3)
     ledger = model.communication
     assert ledger.iterations == ledger.n_iterations == 3 and "iterations=3" in repr(ledger)
@@ -85,13 +85,13 @@ def test_mlp_policy_on_an_agent_grouped_vec_env_is_the_parallel_setting_as_docum
     text = Path(__file__).resolve().parents[1].joinpath("docs", "troubleshooting.md").read_text()
     assert re.search(r"agent-grouped VecEnv to `MlpPolicy` makes the agents independent learners", text)
     env = cooperative_navigation_v0.agent_vec_env(n_copies=2, N=3, max_cycles=5)
-    model = DistPG("MlpPolicy", env, n_steps=10, seed=0)
+    model = DistPG("MlpPolicy", env, n_steps=10, n_episodes=None, seed=0)
     assert (model.setting, model.n_learners) == ("parallel", 6)
     model.learn(60)
     assert model.communication.total_uploads == 6
     assert DistPG("MultiAgentPolicy", env, n_steps=10).n_learners == 3  # learner m is agent m
     with pytest.raises(ValueError, match="MultiAgentPolicy' and the multi-agent setting go together"):
-        DistPG("MlpPolicy", env, n_steps=10, setting="multi_agent")
+        DistPG("MlpPolicy", env, n_steps=10, n_episodes=None, setting="multi_agent")
 
 
 def test_reward_scales_are_the_same_in_the_readme_the_docs_the_demo_and_the_config() -> None:
@@ -147,7 +147,7 @@ def test_predict_takes_a_parallel_envs_observation_dict(policy: str) -> None:
     from sb3_lapg.wrappers.agent_vec_env import AgentVecEnv
 
     model = DistPG(policy, cooperative_navigation_v0.agent_vec_env(n_copies=1, N=3, max_cycles=5), n_steps=10,
-                   seed=0)
+                   n_episodes=None, seed=0)
     model.learn(30)
     par = cooperative_navigation_v0.parallel_env(N=3, max_cycles=5)
     obs, _ = par.reset(seed=4)
@@ -183,7 +183,7 @@ def test_max_grad_norm_clips_the_step_not_the_uploads() -> None:
     import torch as th
 
     def model(**kwargs):
-        return DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=32, seed=0,
+        return DistPG("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2, seed=0), n_steps=32, n_episodes=None, seed=0,
                       learning_rate=0.1, baseline=False, policy_kwargs=dict(optimizer_class=th.optim.SGD), **kwargs)
 
     # each model is built and trained before the next (SB3 seeds torch's global generator when a model is built)
@@ -212,4 +212,4 @@ def test_max_grad_norm_clips_the_step_not_the_uploads() -> None:
 ])
 def test_sb3_on_policy_arguments_are_checked_by_name(kwargs, match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        LAPG("MlpPolicy", "CartPole-v1", n_steps=16, **kwargs)
+        LAPG("MlpPolicy", "CartPole-v1", n_steps=16, n_episodes=None, **kwargs)

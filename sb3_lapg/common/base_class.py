@@ -229,7 +229,12 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
                 "joint policy) use sb3_lapg.wrappers.AgentVecEnv with policy='MultiAgentPolicy'",
                 stacklevel=find_user_stacklevel(),
             )
-        self._check_size()  # before the policy, the buffer and the critics are allocated
+        # before the policy, the buffer and the critics are allocated
+        critic = (resolve_critic_kwargs(self.critic_kwargs)["net_arch"] if baseline_kind(self.baseline) == "critic"
+                  else None)
+        check_model_size(estimate_bytes(self.observation_space, self.action_space, self.policy_kwargs,
+                                        self.layout.n_learners, self.layout.n_agents, self.n_envs, self.n_steps,
+                                        critic))
         super()._setup_model()
         self.n_learners = self.layout.n_learners
         self._setting = (ParallelSetting(self.layout) if self.layout.setting == "parallel"
@@ -253,13 +258,6 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
             self._lagged_gradients = th.full((self.n_learners, self.n_params), fill, device=self.device)
         if getattr(self, "_anchor_parameters", None) is None:
             self._anchor_parameters = th.full((self.n_learners, self.n_params), fill, device=self.device)
-
-    def _check_size(self) -> None:
-        critic = (resolve_critic_kwargs(self.critic_kwargs)["net_arch"] if baseline_kind(self.baseline) == "critic"
-                  else None)
-        check_model_size(estimate_bytes(self.observation_space, self.action_space, self.policy_kwargs,
-                                        self.layout.n_learners, self.layout.n_agents, self.n_envs, self.n_steps,
-                                        critic))
 
     # ---------------------------------------------------------------------------------------------- training
     def learn(self: SelfAggregatedPG, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 1,

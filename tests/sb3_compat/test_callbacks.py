@@ -194,7 +194,7 @@ def test_eval_friendly_error():
     eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
     _ = train_env.reset()
     original_obs = train_env.get_original_obs()
-    model = LAPG("MlpPolicy", train_env, n_steps=50, seed=0)
+    model = LAPG("MlpPolicy", train_env, n_steps=50, n_episodes=None, seed=0)
 
     eval_callback = EvalCallback(
         eval_env,

@@ -26,7 +26,8 @@ def test_load(tmp_path, algo):
     cmd = (
         f"-c {DATA}/test_config.yml --algo {algo} --env {env_id} -n 1000 -f {tmp_path} "
         # Enable progress bar
-        "-params n_envs:1 --eval-freq 500 --save-freq 500 -P"
+        # a fixed n_steps per iteration, so that iterations end at the 500 steps of --save-freq (sb3-lapg)
+        "-params n_envs:1 n_episodes:None --eval-freq 500 --save-freq 500 -P"
     )
     return_code = zoo("train", cmd)
     _assert_eq(return_code, 0)
