@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import re
 import sys
 import time
 import warnings
@@ -239,7 +240,8 @@ def test_a_nan_reward_in_a_torchrun_learner_is_one_line(tmp_path: Path, capsys) 
     argv[argv.index(ENTRY)] = "NanRewardCartPole-v0"
     assert torchrun_main(argv) == 2
     line = one_line(capsys, "sb3_lapg.torchrun")
-    assert "non-finite reward" in line and "learner 0" in line, line
+    # every learner's env returns NaN; the learners run in threads, so which one fails first is a race
+    assert "non-finite reward" in line and re.search(r"learner \d+ at iteration 1", line), line
 
 
 # ------------------------------------------------------------------------------------- item 6: messages

@@ -104,7 +104,7 @@ def _simulate(config: RunConfig, record: bool, stop_after: int | None, lose: dic
     network = LoopbackNetwork()
     link = LinkModel.from_flags(config.link_latency_ms, config.link_bandwidth_mbps)
     exits: list[int | LearnerExit | None] = [None] * config.n_learners
-    crashes: list[BaseException] = []
+    crashes: list[tuple[int, BaseException]] = []  # (learner, error): the lowest learner's is re-raised
 
     def play(m: int) -> None:
         try:
@@ -113,7 +113,7 @@ def _simulate(config: RunConfig, record: bool, stop_after: int | None, lose: dic
         except LearnerExit as stop:
             exits[m] = stop
         except BaseException as error:  # re-raised below, after the controller stopped
-            crashes.append(error)
+            crashes.append((m, error))
             network.cut(m + 1)  # the controller must not wait for it
 
     workers = [threading.Thread(target=play, args=(m,), name=f"learner-{m}", daemon=True)
@@ -134,8 +134,8 @@ def _simulate(config: RunConfig, record: bool, stop_after: int | None, lose: dic
         log.close()
         for worker in workers:
             worker.join(timeout=STOP_GRACE_S)
-    if crashes:
-        raise crashes[0]
+    if crashes:  # the threads race; the lowest learner that failed is reported, whichever thread came first
+        raise min(crashes, key=lambda crash: crash[0])[1]
     return SimulationResult(ctrl, learners, loop.results, loop.traffic, exits)
 
 
