@@ -255,7 +255,8 @@ def test_wrapper_kwargs_of_the_wrong_type_are_one_line(tmp_path: Path, capsys) -
     '  callback: {stable_baselines3.common.callbacks.CheckpointCallback: {save_freq: "x", save_path: cb}}\n',
     '  callback: {stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes: {max_episodes: "x"}}\n',
 ])
-def test_callback_kwargs_of_the_wrong_type_are_one_line(extra: str, tmp_path: Path, capsys) -> None:
+def test_callback_kwargs_of_the_wrong_type_are_one_line(extra: str, tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # the callback's save_path is relative: it must not land in the checkout
     assert train(tmp_path, extra) == 2
     line = one_line(capsys)
     assert "callback" in line and "failed in on_step: TypeError" in line
