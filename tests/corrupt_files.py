@@ -34,8 +34,12 @@ class Marker:
         return (open, (self.path, "w"))
 
 
-def make_good_file(path: Path, algo: str = "lapg") -> Path:
-    """A small trained model with a critic and the default rule (window, anchors): every member a file can have."""
+def make_good_file(path: Path, algo: str = "lapg", version: int = 3) -> Path:
+    """A small trained model with a critic and the default rule (window, anchors): every member a file can have.
+
+    :param version: 3, what this release writes (plain data); 2, the same file as the previous release wrote it
+        (its entries pickled: what the allow-list unpickler reads), made by :func:`as_version_2`.
+    """
     from sb3_lapg import LAPG, DistPG
 
     cls = LAPG if algo == "lapg" else DistPG
@@ -43,7 +47,24 @@ def make_good_file(path: Path, algo: str = "lapg") -> Path:
                 critic_kwargs={"net_arch": [8], "n_epochs": 1})
     model.learn(64)
     model.save(path)
+    if version == 2:
+        as_version_2(path, path)
     return path
+
+
+def as_version_2(source: Path, target: Path) -> Path:
+    """``source`` (version 3) rewritten as a version-2 file: every plain-data entry pickled, as SB3's save did."""
+    from sb3_lapg.common.plain_data import decode, has_mark
+
+    members = _members(source)
+    data = _data(members)
+    for key, item in data.items():
+        if has_mark(item):
+            data[key] = _serialized(decode(item, key))
+    data["file_version"] = 2
+    members["data"] = json.dumps(data).encode()
+    _write(members, target)
+    return target
 
 
 # ------------------------------------------------------------------------------------------------ editors
@@ -99,12 +120,29 @@ def raw_data(raw: bytes) -> Callable[[Path, Path, Path], None]:
 
 
 def edit_object(key: str, change: Callable[[Any], Any]) -> Callable[[Path, Path, Path], None]:
-    """Unpickle data[key] (safely), change it, pickle it back."""
+    """Rebuild data[key] (unpickled safely, or decoded from plain data), change it, write it back the same way."""
+    from sb3_lapg.common.plain_data import MARK, decode, encode
+
     def apply(data: dict[str, Any]) -> None:
-        obj = _unpickled(data, key)
+        pickled = ":serialized:" in data[key]
+        obj = _unpickled(data, key) if pickled else decode(data[key], key)
         changed = change(obj)
-        data[key] = _serialized(obj if changed is None else changed)
+        obj = obj if changed is None else changed
+        data[key] = _serialized(obj) if pickled else encode(obj)
+        assert pickled or MARK in data[key]
     return edit_data(apply)
+
+
+def edit_plain(key: str, change: Callable[[dict[str, Any]], Any]) -> Callable[[Path, Path, Path], None]:
+    """data[key], a plain-data entry (version 3), changed in its JSON form."""
+    return edit_data(lambda data: change(data[key]))
+
+
+def _nested(depth: int) -> Any:
+    value: Any = {":plain:": "tuple", "items": []}
+    for _ in range(depth):
+        value = [value]
+    return value
 
 
 def edit_pth(member: str, change: Callable[[Any], Any]) -> Callable[[Path, Path, Path], None]:
@@ -180,6 +218,8 @@ class Kind:
     names: str
     #: the class whose ``load`` opens it
     loader: str = "LAPG"
+    #: the file version it is made from: 3 (plain data, what this release writes) or 2 (pickled entries)
+    version: int = 3
 
 
 KINDS: dict[str, Kind] = {
@@ -197,20 +237,20 @@ KINDS: dict[str, Kind] = {
     "data_as_list": Kind(raw_data(b"[1, 2, 3]"), "'data' must hold a JSON object.*list"),
     "data_as_number": Kind(raw_data(b"42"), "'data' must hold a JSON object.*int"),
     "serialized_not_base64": Kind(edit_data(lambda d: d["rule"].update({":serialized:": "%%%not base64"})),
-                                  r"data\['rule'\] is not valid base64"),
+                                  r"data\['rule'\] is not valid base64", version=2),
     "serialized_not_text": Kind(edit_data(lambda d: d["rule"].update({":serialized:": 7})),
-                                r"data\['rule'\] has a non-text"),
+                                r"data\['rule'\] has a non-text", version=2),
     "serialized_garbage": Kind(edit_data(lambda d: d["rule"].update(
-        {":serialized:": base64.b64encode(b"\x80\x05garbage").decode()})), r"data\['rule'\] is a corrupt pickle"),
+        {":serialized:": base64.b64encode(b"\x80\x05garbage").decode()})), r"data\['rule'\] is a corrupt pickle", version=2),
     "serialized_truncated": Kind(edit_data(lambda d: d["rule"].update(
-        {":serialized:": d["rule"][":serialized:"][:40]})), r"data\['rule'\]"),
+        {":serialized:": d["rule"][":serialized:"][:40]})), r"data\['rule'\]", version=2),
     "pickle_runs_code": Kind(marker_entry("learning_rate"),
-                             r"data\['learning_rate'\] needs unpickling (builtins|io).open.*trusted=True"),
+                             r"data\['learning_rate'\] needs unpickling (builtins|io).open.*trusted=True", version=2),
     "pickle_names_os_system": Kind(edit_data(lambda d: d.update({"policy_class": {":serialized:": base64.b64encode(
         b"\x80\x04\x95\x0f\x00\x00\x00\x00\x00\x00\x00\x8c\x02os\x8c\x06system\x93.").decode()}})),
-        r"data\['policy_class'\] needs unpickling os.system"),
+        r"data\['policy_class'\] needs unpickling os.system", version=2),
     "policy_class_not_a_policy": Kind(edit_data(lambda d: d.update({"policy_class": _serialized(dict)})),
-                                      r"data\['policy_class'\] needs unpickling builtins.dict"),
+                                      r"data\['policy_class'\] needs unpickling builtins.dict", version=2),
     "rule_replaced_by_ledger": Kind(edit_data(lambda d: d.update({"rule": d["communication"]})), "rule"),
     "ledger_replaced_by_layout": Kind(edit_data(lambda d: d.update({"communication": d["layout"]})),
                                       "communication"),
@@ -219,6 +259,40 @@ KINDS: dict[str, Kind] = {
     "ledger_for_other_parameters": Kind(edit_object("communication", _ledger_n_params), "communication"),
     "ledger_inconsistent": Kind(edit_object("communication", _ledger_timesteps), "communication"),
     "schedule_replaced_by_rule": Kind(edit_data(lambda d: d.update({"learning_rate": d["rule"]})), "learning_rate"),
+    "ledger_for_other_parameters_v2": Kind(edit_object("communication", _ledger_n_params), "communication",
+                                           version=2),
+    # plain data (version 3): unknown kinds and class names, malformed fields
+    "pickle_in_version_3_file": Kind(marker_entry("learning_rate"),
+                                     r"data\['learning_rate'\] is a pickle.*trusted=True"),
+    "plain_unknown_kind": Kind(edit_plain("rule", lambda e: e.update({":plain:": "evil"})),
+                               r"data\['rule'\]: unknown plain kind 'evil'"),
+    "plain_unknown_class": Kind(edit_plain("policy_class", lambda e: e.update(name="os.system")),
+                                r"data\['policy_class'\].name: 'os.system' is not a class this package writes"),
+    "plain_unknown_rule_kind": Kind(edit_plain("rule", lambda e: e.update(kind="EvilRule")),
+                                    r"data\['rule'\].kind: 'EvilRule' is not a rule kind"),
+    "plain_rule_hyperparameter_invalid": Kind(edit_plain("rule", lambda e: e["hyperparameters"].update(
+        innovation="evil")), r"data\['rule'\].hyperparameters: innovation='evil'"),
+    "plain_rule_memory_wrong_shape": Kind(edit_object("rule", lambda r: setattr(r, "step_history", r.step_history[:3])),
+                                          r"data\['rule'\].memory\['step_history'\]: must be an array \(10,\)"),
+    "plain_array_not_base64": Kind(edit_plain("_last_obs", lambda e: e.update(data="%%%")),
+                                   r"data\['_last_obs'\].data: is not valid base64"),
+    "plain_array_wrong_size": Kind(edit_plain("_last_obs", lambda e: e.update(shape=[3, 4])),
+                                   r"data\['_last_obs'\].data: holds 32 bytes"),
+    "plain_array_object_dtype": Kind(edit_plain("_last_obs", lambda e: e.update(dtype="|O")),
+                                     r"data\['_last_obs'\].dtype: '\|O' is not a dtype of numbers"),
+    "plain_space_invalid": Kind(edit_plain("observation_space", lambda e: e["low"].update(shape=[2], data="AAAAAAAAAAA=")),
+                                r"data\['observation_space'\]: is not a valid Box"),
+    "plain_space_unknown_kind": Kind(edit_plain("action_space", lambda e: e.update(kind="Graph")),
+                                     r"data\['action_space'\].kind: 'Graph' is not a space kind"),
+    "plain_schedule_unknown_kind": Kind(set_data(learning_rate={":plain:": "schedule", "kind": "eval"}),
+                                        r"data\['learning_rate'\].kind: 'eval' is not a schedule kind"),
+    "plain_ledger_field_type": Kind(edit_plain("communication", lambda e: e["fields"].update(timesteps="x")),
+                                    r"data\['communication'\].fields\['timesteps'\]: 'x' is not of the type"),
+    "plain_ledger_unknown_field": Kind(edit_plain("communication", lambda e: e["fields"].update(evil=1)),
+                                       r"data\['communication'\].fields: CommunicationLedger has the fields"),
+    "plain_generator_unknown": Kind(edit_plain("action_space", lambda e: e["np_random"]["state"].update(
+        bit_generator="Evil")), r"data\['action_space'\].np_random.state: names the bit generator"),
+    "plain_nested_too_deep": Kind(set_data(ep_info_buffer=_nested(80)), r"data\['ep_info_buffer'\].*nested more"),
     # plain fields: counters, sizes, reals, the rule's hyper-parameters
     "num_timesteps_negative": Kind(set_data(num_timesteps=-1000), "num_timesteps=-1000"),
     "num_timesteps_text": Kind(set_data(num_timesteps="abc"), "num_timesteps='abc'"),
@@ -269,10 +343,11 @@ def generate(folder: Path) -> dict[str, Path]:
     """Write ``good.zip`` and every kind into ``folder``; return the kinds' paths."""
     folder.mkdir(parents=True, exist_ok=True)
     good = make_good_file(folder / "good.zip")
+    sources = {3: good, 2: as_version_2(good, folder / "good-v2.zip")}
     paths = {}
     for name, kind in KINDS.items():
         target = folder / f"{name}.zip"
-        kind.make(good, target, folder / f"{name}.marker")
+        kind.make(sources[kind.version], target, folder / f"{name}.marker")
         paths[name] = target
     return paths
 

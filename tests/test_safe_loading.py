@@ -49,10 +49,12 @@ def crafted(source: Path, target: Path, marker: Path, key: str = "learning_rate"
 
 
 # ---------------------------------------------------------------------------------------- item 1: safe loading
+@pytest.mark.parametrize("version", [3, 2])
 @pytest.mark.parametrize("key", ["learning_rate", "policy_class", "rule", "observation_space", "communication"])
 @pytest.mark.parametrize("model_class", [LAPG, DistPG])
-def test_crafted_pickle_in_model_zip_writes_no_marker(model_class, key: str, tmp_path: Path) -> None:
-    source = make_good_file(tmp_path / "good.zip", algo=model_class.__name__.lower())
+def test_crafted_pickle_in_model_zip_writes_no_marker(model_class, key: str, version: int, tmp_path: Path) -> None:
+    """Version 3 (plain data): any pickle is refused unread; version 2: the allow-list unpickler refuses it."""
+    source = make_good_file(tmp_path / "good.zip", algo=model_class.__name__.lower(), version=version)
     marker = tmp_path / "PWNED"
     path = crafted(source, tmp_path / "evil.zip", marker, key)
     with pytest.raises(ValueError) as refused:
@@ -60,6 +62,7 @@ def test_crafted_pickle_in_model_zip_writes_no_marker(model_class, key: str, tmp
     message = str(refused.value)
     assert "\n" not in message and "evil.zip" in message and f"data[{key!r}]" in message
     assert "trusted=True" in message and "open" in message
+    assert bool(re.search(r"is a pickle \(naming (builtins|io).open\)", message)) == (version == 3), message
     assert not marker.exists()
     # the opt-in is SB3's behaviour: the pickle runs (which is what the test above would detect)
     try:

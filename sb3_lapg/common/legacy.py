@@ -8,7 +8,9 @@ Versions:
    (the paper's rule: ``movement="step"``, no staleness bound, ``innovation="stale"``, ``upload="fresh"``), ledgers
    before their running totals, critics before ``time_left`` / ``loss_feature`` (both off, as trained);
 2. the rule object: the rule's hyper-parameters saved as plain values beside it (what ``custom_objects`` replaces),
-   the learners' windows only for a rule that keeps them, and ``file_version``.
+   the learners' windows only for a rule that keeps them, and ``file_version``;
+3. plain data (:mod:`sb3_lapg.common.plain_data`): the same attributes, with nothing pickled (read without any
+   unpickler; versions 1 and 2 go through the allow-list unpickler of :mod:`sb3_lapg.common.model_file`).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 
 #: the version this release writes
-FILE_VERSION = 2
+FILE_VERSION = 3
 #: a version-1 rule's hyper-parameters that its pickle may lack: the values that reproduce how it was trained, as
 #: opposed to today's constructor defaults
 V1_RULE_DEFAULTS: dict[str, Any] = {"movement": "step", "max_staleness": None, "innovation": "stale",

@@ -27,6 +27,11 @@ from typing import Any
 
 import torch as th
 
+from sb3_lapg.common.plain_data import MARK, PlainDataError, decode, has_mark
+
+#: the first file version whose ``data`` is plain data (:mod:`sb3_lapg.common.plain_data`), never a pickle
+PLAIN_FILE_VERSION = 3
+
 #: largest decompressed member of a model file (parameters included), and largest ``data`` member
 MAX_MEMBER_BYTES = 4 << 30
 MAX_DATA_BYTES = 256 << 20
@@ -209,13 +214,64 @@ def read_safely(path: Any, custom_objects: dict[str, Any] | None = None) -> dict
             rebuilt[key] = None
             continue
         if isinstance(item, dict) and ":serialized:" in item:
+            if data.get("file_version") == PLAIN_FILE_VERSION:  # no unpickler at all for a file of this release
+                raise ValueError(f"{name}: data[{key!r}] is a pickle{_pickle_names(item)}, which a version-"
+                                 f"{PLAIN_FILE_VERSION} file of sb3-lapg holds only for a value of your own (a "
+                                 f"lambda, a class); {TRUST_HINT}")
             rebuilt[key] = _rebuild(item, key, name)
+        elif has_mark(item):  # plain data (file version 3): rebuilt from its kinds, nothing is unpickled
+            rebuilt[key] = _rebuild_plain(item, key, name)
     for key, what in REQUIRED.items():
         if key not in data and key not in custom_objects:
             raise ValueError(f"{name}: the model file lacks its {what} ({key!r}); the file is corrupt or was not "
                              "written by sb3-lapg")
     for key, obj in rebuilt.items():
         _check_entry_type(key, obj, name)
+    return {**rebuilt, **custom_objects}
+
+
+def _pickle_names(item: dict[str, Any]) -> str:
+    """What a pickle names (its GLOBAL and STACK_GLOBAL opcodes), read with pickletools, which parses the opcodes
+    and runs none of them: for the message only."""
+    import pickletools
+
+    names: list[str] = []
+    strings: list[str] = []
+    try:
+        raw = base64.b64decode(str(item[":serialized:"]).encode(), validate=True)
+        for opcode, arg, _ in pickletools.genops(raw):
+            if opcode.name == "GLOBAL":
+                names.append(str(arg).replace(" ", "."))
+            elif opcode.name == "STACK_GLOBAL" and len(strings) >= 2:
+                names.append(f"{strings[-2]}.{strings[-1]}")
+            elif isinstance(arg, str):
+                strings.append(arg)
+    except Exception:  # noqa: BLE001, S110 - a malformed pickle: whatever was read before is named
+        pass
+    return f" (naming {', '.join(dict.fromkeys(names))})"[:300] if names else ""
+
+
+def _rebuild_plain(item: Any, key: str, name: str) -> Any:
+    try:
+        return decode(item, f"data[{key!r}]")
+    except PlainDataError as error:
+        raise ValueError(f"{name}: {' '.join(str(error).split())[:400]}; the file is corrupt") from None
+
+
+def read_plain_entries(path: Any, custom_objects: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """For ``trusted=True``: the plain-data entries of ``path`` rebuilt (SB3 would take them for plain dicts), with
+    the caller's ``custom_objects`` in their place; SB3 unpickles the rest. A file this cannot read is left to SB3."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except Exception:  # noqa: BLE001 - SB3's own load reports what is wrong with the file
+        return custom_objects
+    if not isinstance(data, dict):
+        return custom_objects
+    name, custom_objects = file_label(path), dict(custom_objects or {})
+    rebuilt = {key: _rebuild_plain(item, key, name) for key, item in data.items()
+               if key not in custom_objects and not (isinstance(item, dict) and ":serialized:" in item)
+               and has_mark(item)}
     return {**rebuilt, **custom_objects}
 
 
@@ -297,7 +353,8 @@ def _check_plain_fields(data: dict[str, Any], name: str) -> None:
         raise ValueError(f"{name}: n_steps * n_envs = {data['n_steps'] * data['n_envs']} rollout rows, more than "
                          f"the limit of {limits.MAX_ROLLOUT_ROWS}; the file is corrupt")
     for field, (low, high) in REAL_FIELDS.items():
-        if field not in data or isinstance(data[field], dict) and ":serialized:" in data[field]:
+        if field not in data or isinstance(data[field], dict) and (":serialized:" in data[field] or
+                                                                   MARK in data[field]):
             continue  # a schedule object as learning_rate: rebuilt, and its type checked, below
         value = data[field]
         if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or \

@@ -14,7 +14,8 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_lapg.common.critics import LocalCritics, resolve_critic_kwargs
 from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.common.legacy import FILE_VERSION
-from sb3_lapg.common.model_file import check_loaded_model, file_label, read_safely
+from sb3_lapg.common.model_file import check_loaded_model, file_label, read_plain_entries, read_safely
+from sb3_lapg.common.plain_file import save_model
 from sb3_lapg.common.train_mode import check_per_episode_gradients
 from sb3_lapg.limits import MAX_N_STEPS
 from sb3_lapg.validation import short
@@ -106,15 +107,16 @@ class ModelState:
         ``env`` may have another number of learners than the model was trained with (to predict or evaluate, e.g.
         on one env); continuing to train then needs the original learners, which :meth:`learn` checks.
 
-        :param trusted: ``False`` (the default): the file's pickled entries are rebuilt with an allow-list of the
-            types this package writes (:mod:`sb3_lapg.common.model_file`) and a file that needs anything else is
-            refused. ``True``: unpickle them as SB3 does, which runs whatever code the file holds; only for a file
-            from a source you trust (see docs/security.md).
+        :param trusted: ``False`` (the default): a file of this release (version 3) is rebuilt from plain data,
+            with no unpickler at all (:mod:`sb3_lapg.common.plain_data`); an older file's pickled entries are
+            rebuilt with an allow-list of the types this package writes (:mod:`sb3_lapg.common.model_file`); a file
+            that needs anything else is refused. ``True``: unpickle them as SB3 does, which runs whatever code the
+            file holds; only for a file from a source you trust (see docs/security.md).
         """
         if not isinstance(trusted, bool):
             raise ValueError(f"trusted must be True or False; got {short(trusted)}")
-        if not trusted:
-            custom_objects = read_safely(path, custom_objects)
+        custom_objects = (read_plain_entries(path, custom_objects) if trusted
+                          else read_safely(path, custom_objects))
         name = file_label(path)
         try:
             model = super().load(path, env=env, device=device, custom_objects=custom_objects,
@@ -131,12 +133,13 @@ class ModelState:
         return model
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
-        """SB3's ``save``; the rule's hyper-parameters are written as plain values beside the rest (readable, and
-        replaceable on load by ``custom_objects``)."""
+        """SB3's ``save``, written as plain data that :meth:`load` rebuilds without unpickling (file version 3,
+        :mod:`sb3_lapg.common.plain_data`); the rule's hyper-parameters are written as plain values beside the rest
+        (readable, and replaceable on load by ``custom_objects``)."""
         values = {**self.rule.hyperparameters(), "file_version": FILE_VERSION}
         self.__dict__.update(values)  # where SB3 reads what it saves; the properties shadow these meanwhile
         try:
-            super().save(path, exclude=exclude, include=include)
+            save_model(self, path, exclude=exclude, include=include)  # SB3's save, as plain data (version 3)
         finally:
             for name in values:
                 self.__dict__.pop(name, None)
