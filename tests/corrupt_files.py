@@ -241,7 +241,8 @@ KINDS: dict[str, Kind] = {
     "serialized_not_text": Kind(edit_data(lambda d: d["rule"].update({":serialized:": 7})),
                                 r"data\['rule'\] has a non-text", version=2),
     "serialized_garbage": Kind(edit_data(lambda d: d["rule"].update(
-        {":serialized:": base64.b64encode(b"\x80\x05garbage").decode()})), r"data\['rule'\] is a corrupt pickle", version=2),
+        {":serialized:": base64.b64encode(b"\x80\x05garbage").decode()})), r"data\['rule'\] is a corrupt pickle",
+        version=2),
     "serialized_truncated": Kind(edit_data(lambda d: d["rule"].update(
         {":serialized:": d["rule"][":serialized:"][:40]})), r"data\['rule'\]", version=2),
     "pickle_runs_code": Kind(marker_entry("learning_rate"),
@@ -280,7 +281,8 @@ KINDS: dict[str, Kind] = {
                                    r"data\['_last_obs'\].data: holds 32 bytes"),
     "plain_array_object_dtype": Kind(edit_plain("_last_obs", lambda e: e.update(dtype="|O")),
                                      r"data\['_last_obs'\].dtype: '\|O' is not a dtype of numbers"),
-    "plain_space_invalid": Kind(edit_plain("observation_space", lambda e: e["low"].update(shape=[2], data="AAAAAAAAAAA=")),
+    "plain_space_invalid": Kind(edit_plain("observation_space", lambda e: e["low"].update(
+        shape=[2], data="AAAAAAAAAAA=")),
                                 r"data\['observation_space'\]: is not a valid Box"),
     "plain_space_unknown_kind": Kind(edit_plain("action_space", lambda e: e.update(kind="Graph")),
                                      r"data\['action_space'\].kind: 'Graph' is not a space kind"),

@@ -92,7 +92,7 @@ def test_an_old_torchrun_checkpoint_resumes_as_the_old_release_ran(name: str, tm
 
 def test_files_carry_their_version_and_a_newer_one_is_refused(tmp_path) -> None:
     """The old fixtures are version 1 (no ``file_version``): loaded through sb3_lapg.common.legacy.upgrade; what this
-    release saves is version 2; a file of a newer release is refused in one line that names the field."""
+    release saves is version 3 (plain data); a file of a newer release is refused in one line that names the field."""
     import json
     import zipfile
 
@@ -107,6 +107,6 @@ def test_files_carry_their_version_and_a_newer_one_is_refused(tmp_path) -> None:
     assert all(getattr(model, k) == saved[k] for k in ("D", "xi", "sigma2_coef", "movement", "innovation", "upload"))
     model.save(tmp_path / "new.zip")
     data = json.loads(zipfile.ZipFile(tmp_path / "new.zip").read("data"))
-    assert data["file_version"] == FILE_VERSION == 2 and data["xi"] == model.xi and data["innovation"] == "stale"
-    with pytest.raises(ValueError, match=r"^file_version=3 is not one this release reads \(1 to 2\)"):
-        LAPG.load(tmp_path / "new.zip", custom_objects={"file_version": 3})
+    assert data["file_version"] == FILE_VERSION == 3 and data["xi"] == model.xi and data["innovation"] == "stale"
+    with pytest.raises(ValueError, match=r"^file_version=4 is not one this release reads \(1 to 3\)"):
+        LAPG.load(tmp_path / "new.zip", custom_objects={"file_version": 4})

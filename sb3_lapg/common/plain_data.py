@@ -26,7 +26,7 @@ from __future__ import annotations
 import base64
 import binascii
 import math
-from collections import deque
+from collections import OrderedDict, deque
 from typing import Any
 
 import numpy as np
@@ -115,6 +115,8 @@ def encode(value: Any) -> Any:
         return {MARK: "tuple", "items": [encode(v) for v in value]}
     if isinstance(value, deque):
         return {MARK: "deque", "maxlen": value.maxlen, "items": [encode(v) for v in value]}
+    if type(value) is OrderedDict:  # a VecEnv's Dict observations
+        return {MARK: "ordered_dict", "items": [[encode(k), encode(v)] for k, v in value.items()]}
     if type(value) is dict:
         if all(isinstance(k, str) for k in value) and MARK not in value:
             return {k: encode(v) for k, v in value.items()}
@@ -157,12 +159,13 @@ def _encode_space(space: Any) -> dict[str, Any]:
         fields = {"spaces": [_encode_space(s) for s in space.spaces]}
     else:
         fields = {f: encode(getattr(space, f)) for f in _SPACE_FIELDS[kind]}
-        fields["dtype"] = encode(np.dtype(space.dtype).str)
+        if kind != "MultiBinary":  # always int8: its constructor takes no dtype
+            fields["dtype"] = encode(np.dtype(space.dtype).str)
     rng = space.__dict__.get("_np_random")
     return {MARK: "space", "kind": kind, **fields, "np_random": None if rng is None else encode(rng)}
 
 
-#: the constructor arguments each space is rebuilt from (``dtype`` too, except Dict and Tuple)
+#: the constructor arguments each space is rebuilt from (``dtype`` too, except MultiBinary, Dict and Tuple)
 _SPACE_FIELDS: dict[str, tuple[str, ...]] = {"Box": ("low", "high"), "Discrete": ("n", "start"),
                                              "MultiDiscrete": ("nvec", "start"), "MultiBinary": ("n",),
                                              "Dict": (), "Tuple": ()}
@@ -252,8 +255,9 @@ def _decode_array(f: _Fields) -> np.ndarray:
     shape = f.raw("shape", list, "a list of sizes")
     if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape) or len(shape) > 32:
         raise f.fail(f"{_short(shape)} is not a list of at most 32 sizes >= 0", "shape")
+    text = f.raw("data", str, "base64 text")
     try:
-        raw = base64.b64decode(f.raw("data", str, "base64 text").encode(), validate=True)
+        raw = base64.b64decode(text.encode(), validate=True)
     except (binascii.Error, ValueError):
         raise f.fail("is not valid base64", "data") from None
     if len(raw) != math.prod(shape) * dtype.itemsize:
@@ -302,6 +306,10 @@ def _decode_dict(f: _Fields) -> dict[Any, Any]:
     return out
 
 
+def _decode_ordered_dict(f: _Fields) -> OrderedDict:
+    return OrderedDict(_decode_dict(f))
+
+
 def _decode_class(f: _Fields) -> type:
     name = f.raw("name", str, "a dotted class name")
     cls = plain_classes().get(name)
@@ -344,10 +352,11 @@ def _decode_space(f: _Fields) -> Any:
         args = {"spaces": items}
     else:
         args = {name: f.decoded(name) for name in _SPACE_FIELDS[kind]}
-        args["dtype"] = f.raw("dtype", str, "a dtype")
         for name, item in args.items():
-            if name != "dtype" and not isinstance(item, (int, np.ndarray, np.integer, tuple)) or isinstance(item, bool):
+            if not isinstance(item, (int, np.ndarray, np.integer, tuple)) or isinstance(item, bool):
                 raise f.fail(f"{_short(item)} is not a number or an array", name)
+        if kind != "MultiBinary":
+            args["dtype"] = f.raw("dtype", str, "a dtype")
     try:
         space = getattr(spaces, kind)(**args)
     except Exception as error:  # noqa: BLE001 - gymnasium checks the arguments with assertions and anything else
@@ -418,8 +427,9 @@ def _array(kind: str) -> Any:
     return lambda x: isinstance(x, np.ndarray) and x.dtype.kind == kind
 
 
-_REFUSAL = (lambda x: isinstance(x, tuple) and len(x) == 4 and _is_int(x[0]) and _is_int(x[1])
-            and _is_real(x[2]) and _is_real(x[3]))
+def _refusal(x: Any) -> bool:  # a refused upload of the ledger: (iteration, learner, norm, median)
+    return isinstance(x, tuple) and len(x) == 4 and _is_int(x[0]) and _is_int(x[1]) and _is_real(x[2]) and \
+        _is_real(x[3])
 
 
 def _objects() -> dict[str, tuple[type, dict[str, Any], frozenset[str]]]:
@@ -431,7 +441,7 @@ def _objects() -> dict[str, tuple[type, dict[str, Any], frozenset[str]]]:
         ledger = {"n_learners": _is_int, "n_params": _is_int, "_uploads": _list_of(_array("b")),
                   "timesteps": _list_of(_is_int), "mean_returns": _list_of(_is_real), "_per_learner": _array("i"),
                   "_cumulative": _list_of(_is_int), "_silent": _is_int, "_staleness": _array("i"),
-                  "_bytes": _is_int, "_upload_nbytes": _is_int, "refused": _list_of(_REFUSAL)}
+                  "_bytes": _is_int, "_upload_nbytes": _is_int, "refused": _list_of(_refusal)}
         layout = {"setting": lambda x: isinstance(x, str), "n_envs": _is_int, "n_agents": _is_int}
         _TABLES["objects"] = {
             "CommunicationLedger": (CommunicationLedger, ledger, frozenset({"_bytes", "_upload_nbytes", "refused"})),
@@ -460,5 +470,6 @@ def _decode_object(f: _Fields) -> Any:
 
 
 _DECODERS = {"ndarray": _decode_array, "scalar": _decode_scalar, "tensor": _decode_tensor, "tuple": _decode_tuple,
-             "deque": _decode_deque, "dict": _decode_dict, "class": _decode_class, "generator": _decode_generator,
-             "space": _decode_space, "schedule": _decode_schedule, "rule": _decode_rule, "object": _decode_object}
+             "deque": _decode_deque, "dict": _decode_dict, "ordered_dict": _decode_ordered_dict,
+             "class": _decode_class, "generator": _decode_generator, "space": _decode_space,
+             "schedule": _decode_schedule, "rule": _decode_rule, "object": _decode_object}

@@ -508,7 +508,7 @@ def test_load_invalid_object(tmp_path):
     os.system(f"cd {tmp_path}; zip ppo_pendulum.zip data")
     # sb3-lapg: an entry that needs code (a lambda) is refused by default; trusted=True is SB3's behaviour
     # (docs/security.md)
-    with pytest.raises(ValueError, match=r"data\['learning_rate'\] needs unpickling .*trusted=True"):
+    with pytest.raises(ValueError, match=r"data\['learning_rate'\] (needs unpickling|is a pickle) .*trusted=True"):
         LAPG.load(path)
     with pytest.warns(UserWarning, match=r"custom_objects"):
         LAPG.load(path, trusted=True)
