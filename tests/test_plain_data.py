@@ -328,3 +328,36 @@ def test_policy_file_in_sb3s_own_format_needs_trusted(tmp_path) -> None:
     loaded = ActorPolicy.load(tmp_path / "sb3.pth", trusted=True)
     assert th.equal(th.nn.utils.parameters_to_vector(loaded.parameters()),
                     th.nn.utils.parameters_to_vector(model.policy.parameters()))
+
+
+# ------------------------------------------------------------------------------- train --resume and torchrun
+def test_train_resume_writes_and_reads_version_3(tmp_path: Path, capsys, request) -> None:
+    from sb3_lapg.cli import main
+
+    conf = tmp_path / "conf.yml"
+    conf.write_text("CartPole-v1:\n  n_envs: 2\n  n_timesteps: 64\n  n_steps: 16\n  policy_kwargs: {net_arch: [8]}\n")
+    argv = ["train", "--algo", "lapg", "--env", "CartPole-v1", "-conf", str(conf), "-f", str(tmp_path / "logs"),
+            "--log-every", "0"]
+    assert main(argv) == 0
+    run = next((tmp_path / "logs").rglob("seed0"))
+    for model in (p for p in run.iterdir() if p.suffix == ".zip"):
+        assert_no_pickle(model)
+    request.getfixturevalue("no_unpickler")
+    assert main([*argv, "-n", "128", "--resume"]) == 0, capsys.readouterr().err
+    newest = max((p for p in run.iterdir() if p.suffix == ".zip"), key=lambda p: p.stat().st_mtime)
+    assert LAPG.load(newest).num_timesteps >= 128
+
+
+def test_torchrun_checkpoint_is_version_3_and_restarts_without_any_unpickler(tmp_path: Path, request) -> None:
+    from sb3_lapg.torchrun.cli import main
+
+    argv = ["--algo", "lapg", "--env", "CartPole-v1", "--n-learners", "2", "--seed", "3", "-params", "n_steps:32",
+            "-f", str(tmp_path / "run"), "--simulate"]
+    assert main([*argv, "-n", str(2 * 32 * 2)]) == 0
+    checkpoint = tmp_path / "run" / "checkpoint.zip"
+    assert_no_pickle(checkpoint)
+    before = LAPG.load(checkpoint).communication.n_iterations
+    request.getfixturevalue("no_unpickler")
+    assert main([*argv, "-n", str(2 * 32 * 4), "--resume"]) == 0
+    assert_no_pickle(checkpoint)
+    assert LAPG.load(checkpoint).communication.n_iterations > before
