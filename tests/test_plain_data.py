@@ -278,6 +278,9 @@ def test_plain_values_round_trip_with_their_types() -> None:
     ({MARK: "object", "kind": "Popen", "fields": {}}, r"x.kind: 'Popen' is not an object kind"),
     ({MARK: "generator", "state": {"bit_generator": "PCG64", "state": "x"}}, r"x.state: is not a PCG64 state"),
     ({MARK: "deque", "maxlen": -1, "items": []}, r"x.maxlen"),
+    ({MARK: "rule", "kind": "LAPGCondition", "n_learners": 10**12, "hyperparameters": {}, "memory": {}},
+     r"x.n_learners: 1000000000000 is not in \[1, "),
+    ({MARK: "space", "kind": "Box", "low": "x", "high": 1, "dtype": "<f4", "np_random": None}, r"x.low: 'x' is not"),
 ])
 def test_malformed_plain_values_are_one_error_naming_the_field(encoded, field) -> None:
     with pytest.raises(PlainDataError, match=field) as refused:

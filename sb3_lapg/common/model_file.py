@@ -27,7 +27,7 @@ from typing import Any
 
 import torch as th
 
-from sb3_lapg.common.plain_data import MARK, PlainDataError, decode, has_mark
+from sb3_lapg.common.plain_data import MARK, POLICY_KWARGS_CLASSES, PlainDataError, decode, has_mark
 
 #: the first file version whose ``data`` is plain data (:mod:`sb3_lapg.common.plain_data`), never a pickle
 PLAIN_FILE_VERSION = 3
@@ -73,12 +73,6 @@ CALLABLE: frozenset[tuple[str, str]] = frozenset(
 )
 
 
-#: the classes ``policy_kwargs`` may hold, as class references (a pickle can name them, never call them): the
-#: activations and optimizers a config may name (sb3_lapg.config.ACTIVATIONS and OPTIMIZERS, kept equal by
-#: tests/test_safe_loading.py) and SB3's feature extractors
-POLICY_KWARGS_CLASSES: tuple[type, ...] = (
-    th.nn.ReLU, th.nn.Tanh, th.nn.ELU, th.nn.LeakyReLU, th.nn.GELU, th.nn.SiLU, th.nn.SELU, th.nn.Sigmoid,
-    th.nn.Softplus, th.optim.SGD, th.optim.Adam, th.optim.AdamW, th.optim.RMSprop)
 _POLICY_CLASSES: set[tuple[str, str]] = set()
 
 

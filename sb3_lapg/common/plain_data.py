@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import importlib
 import math
 from collections import OrderedDict, deque
 from typing import Any
@@ -59,20 +60,32 @@ def _dotted(cls: type) -> str:
 _TABLES: dict[str, dict[str, Any]] = {}
 
 
+#: the classes a file may name, by dotted name: this package's policies, SB3's rollout buffers and feature
+#: extractors. Names, resolved on first use by importing exactly these modules: the policy modules import this one
+#: (through their save and load), so it cannot import them.
+PLAIN_CLASS_NAMES: tuple[str, ...] = (
+    "sb3_lapg.common.policies.ActorPolicy", "sb3_lapg.common.policies.ActorCnnPolicy",
+    "sb3_lapg.common.policies.MultiInputActorPolicy", "sb3_lapg.common.multi_agent_policy.MultiAgentPolicy",
+    "stable_baselines3.common.buffers.RolloutBuffer", "stable_baselines3.common.buffers.DictRolloutBuffer",
+    "stable_baselines3.common.torch_layers.FlattenExtractor", "stable_baselines3.common.torch_layers.NatureCNN",
+    "stable_baselines3.common.torch_layers.CombinedExtractor")
+#: the classes ``policy_kwargs`` may hold, as class references (a file can name them, never call them): the
+#: activations and optimizers a config may name (sb3_lapg.config.ACTIVATIONS and OPTIMIZERS, kept equal by
+#: tests/test_safe_loading.py)
+POLICY_KWARGS_CLASSES: tuple[type, ...] = (
+    th.nn.ReLU, th.nn.Tanh, th.nn.ELU, th.nn.LeakyReLU, th.nn.GELU, th.nn.SiLU, th.nn.SELU, th.nn.Sigmoid,
+    th.nn.Softplus, th.optim.SGD, th.optim.Adam, th.optim.AdamW, th.optim.RMSprop)
+
+
 def plain_classes() -> dict[str, type]:
-    """The classes a file may name, by dotted name: this package's policies, SB3's rollout buffers and feature
-    extractors, and the activations and optimizers a config may name (``POLICY_KWARGS_CLASSES``)."""
-    if "classes" not in _TABLES:  # built on first use: these modules import this one's importers
-        from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
-        from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
-
-        from sb3_lapg.common.model_file import POLICY_KWARGS_CLASSES
-        from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
-        from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
-
-        classes = (ActorPolicy, ActorCnnPolicy, MultiInputActorPolicy, MultiAgentPolicy, RolloutBuffer,
-                   DictRolloutBuffer, FlattenExtractor, NatureCNN, CombinedExtractor, *POLICY_KWARGS_CLASSES)
-        _TABLES["classes"] = {_dotted(c): c for c in classes}
+    """The classes a file may name, by dotted name (:data:`PLAIN_CLASS_NAMES` and :data:`POLICY_KWARGS_CLASSES`)."""
+    if "classes" not in _TABLES:
+        classes = {}
+        for name in PLAIN_CLASS_NAMES:
+            module, _, attribute = name.rpartition(".")
+            classes[name] = getattr(importlib.import_module(module), attribute)
+        classes.update({_dotted(c): c for c in POLICY_KWARGS_CLASSES})
+        _TABLES["classes"] = classes
     return _TABLES["classes"]
 
 
@@ -389,7 +402,11 @@ def _decode_rule(f: _Fields) -> Any:
     if cls is None:
         raise f.fail(f"{_short(kind)} is not a rule kind of this package (known: {sorted(_rules())}); a rule "
                      "class of your own needs trusted=True", "kind")
+    from sb3_lapg.limits import MAX_LEARNERS
+
     n_learners = f.raw("n_learners", int, "an integer")
+    if not 1 <= n_learners <= MAX_LEARNERS:  # before the constructor allocates (M,) and (D·M,) arrays
+        raise f.fail(f"{n_learners} is not in [1, {MAX_LEARNERS}]", "n_learners")
     hyperparameters = f.decoded("hyperparameters")
     if not isinstance(hyperparameters, dict) or set(hyperparameters) != set(cls.HYPERPARAMETERS):
         names = sorted(hyperparameters) if isinstance(hyperparameters, dict) else _short(hyperparameters)
