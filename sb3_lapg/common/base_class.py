@@ -38,7 +38,7 @@ from sb3_lapg.common.estimators import ESTIMATORS, Estimator
 from sb3_lapg.common.layout import SETTINGS, LearnerLayout, resolve_layout
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.legacy import upgrade
-from sb3_lapg.common.logging_steps import DeferredDump, check_on_policy_arguments
+from sb3_lapg.common.logging_steps import DeferredDump, check_ent_coef, check_on_policy_arguments
 from sb3_lapg.common.model_state import ModelState, rule_hyperparameter
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
@@ -136,7 +136,7 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
             n_steps=n_steps,
             gamma=gamma,
             gae_lambda=1.0,  # unused: no critic
-            ent_coef=0.0,
+            ent_coef=float(ent_coef),  # the entropy bonus of every learner's loss (docs/algorithms.md)
             vf_coef=0.0,
             max_grad_norm=float(max_grad_norm),
             use_sde=False,
@@ -195,6 +195,7 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
 
     def _setup_model(self) -> None:
         self._warned = set()
+        check_ent_coef(self.ent_coef)  # also a loaded file's
         version = self.__dict__.pop("file_version", None)
         if self.rule is not None:  # read from a file (or set up again): bring an older file's state up to date
             upgrade(self.__dict__, version)
@@ -355,9 +356,10 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         applied = "critic_loo" if kind == "critic" and self.critics.leave_one_out else kind
         batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma,
                                             self.estimator, per_episode=self.rule.per_episode_gradients,
-                                            baseline=applied, state_values=values, importance=anchors is not None)
+                                            baseline=applied, state_values=values, importance=anchors is not None,
+                                            ent_coef=self.ent_coef)
         fresh, estimated_sigma2 = gradients.learner_gradients(self.policy, self._setting.log_prob, batch,
-                                                              self.n_learners)
+                                                              self.n_learners, self._setting.entropy)
         update_running_statistics(self.policy, batch.observations)  # batch-norm layers, once per iteration
         reference = None if anchors is None else self.same_sample_gradients(batch, anchors)
         if inputs is not None:
@@ -368,7 +370,7 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         gradients.check_finite(fresh, sigma2, reference, self.iteration, self.rule.is_clip)
         if hasattr(self, "_logger") and self.logger.output_formats:
             log_entropy(self.logger, self.policy, self.rollout_buffer, self.layout.learner_of_column(),
-                        self.n_learners, self.device)
+                        self.n_learners, self.device, self.ent_coef)
         if batch.per_episode and hasattr(self, "_logger"):
             # gradient signal-to-noise per learner: ‖E ĝ_m‖² / σ²(ĝ_m), with ‖E ĝ_m‖² ≈ ‖ĝ_m‖² − σ² (unbiased)
             norm_sq = (fresh.double() ** 2).sum(dim=1).cpu().numpy()
@@ -425,7 +427,8 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         :param anchors: ``(M, P)`` θ̂_m of every learner.
         """
         return gradients.same_sample_gradients(self.policy, self._setting.log_prob, batch,
-                                               self._check_anchors(anchors), self.estimator, self.rule.is_clip)
+                                               self._check_anchors(anchors), self.estimator, self.rule.is_clip,
+                                               self._setting.entropy)
 
     def apply_uploads(self, uploads: Uploads, learning_rate: float) -> AppliedUploads:
         """The controller's side of iteration k (eqs. (11)–(12)), given what the learners sent.

@@ -234,3 +234,36 @@ def importance_weights(
         raise ValueError(f"estimator={estimator!r} is not supported; allowed: {ESTIMATORS}")
     unsorted = th.zeros_like(correction).scatter_(2, order, correction)
     return th.where(valid, weights.double() + unsorted, weights.double()).to(weights.dtype)
+
+
+def entropy_importance_weights(
+    weights: th.Tensor,
+    log_ratio: th.Tensor,
+    terms: ImportanceTerms,
+    clip: float | None = None,
+) -> th.Tensor:
+    """Per-step weights of the entropy bonus's pathwise term at θ̂ from samples of θ^k (same-sample innovation).
+
+    The entropy H(π(·|s_t; θ)) does not depend on a_t, but whether the episode reaches step t and in which state is
+    decided by the actions before it, so its expectation under θ̂ is estimated with the PREFIX ratio
+    ρ_{0:t−1} = Π_{τ'<t} π(a_τ'|s_τ'; θ̂)/π(a_τ'|s_τ'; θ^k) (1 at an episode's first step; min(ρ_{0:t−1}, c) when
+    ``clip`` is c): the weight of ∇H(π(·|s_t; θ̂)) is ρ_{0:t−1} γ^t. Computed as ``weights`` plus a correction
+    proportional to ρ − 1, in float64 and from log ρ, so that ratios of exactly 1 give ``weights`` bit for bit.
+
+    :param weights: ``(G, K, L, E)`` the ordinary weights γ^t of the entropies (0 on padding and dropped steps).
+    :param log_ratio: ``(G, K, L)`` log π(a_τ|s_τ; θ̂) − log π(a_τ|s_τ; θ^k), θ̂ that of weighting k's learner.
+    :param terms: the batch's episode structure.
+    :param clip: c ≥ 1, the truncation of ρ_{0:t−1}; ``None``: no truncation.
+    """
+    n_groups, n_weightings, length = log_ratio.shape
+    order = terms.order[:, None, :].expand(n_groups, n_weightings, length)
+    start = terms.start[:, None, :].expand(n_groups, n_weightings, length)
+    valid = terms.valid[:, None, :]
+    steps = th.where(valid, log_ratio.double(), 0.0).gather(2, order)
+    total = steps.cumsum(2)
+    log_rho = total - total.gather(2, start) + steps.gather(2, start) - steps  # Σ over the steps before t only
+    if clip is not None and math.isfinite(clip):
+        log_rho = log_rho.clamp(max=math.log(clip))
+    excess = th.zeros_like(log_rho).scatter_(2, order, th.expm1(log_rho))  # ρ_{0:t−1} − 1, in the group's order
+    excess = th.where(valid, excess, 0.0)[..., None]
+    return (weights.double() + excess * weights.double()).to(weights.dtype)

@@ -33,15 +33,16 @@ class DeferredDump:
 
 def check_on_policy_arguments(max_grad_norm: float, ent_coef: float) -> None:
     """SB3's on-policy arguments, checked by name: ``max_grad_norm`` > 0 (``inf``: no clipping) and ``ent_coef``
-    0 (an entropy bonus is not supported; SB3 users pass it to every on-policy algorithm, so a one-line error
-    rather than a ``TypeError``)."""
+    (:func:`check_ent_coef`)."""
     if not (isinstance(max_grad_norm, (int, float)) and math.isinf(max_grad_norm) and max_grad_norm > 0):
         check_real("max_grad_norm", max_grad_norm, low=0.0, low_open=True)
-    check_real("ent_coef", ent_coef)
-    if ent_coef != 0.0:
-        raise ValueError(f"ent_coef={ent_coef!r} is not supported: the learners' gradients are unbiased estimates of "
-                         "the return's gradient only (tests/test_estimator_exactness.py), and an entropy bonus would "
-                         "change what each learner's innovation and eq. (15) measure; leave ent_coef at 0")
+    check_ent_coef(ent_coef)
 
 
-__all__ = ["DeferredDump", "check_on_policy_arguments"]
+def check_ent_coef(ent_coef: float) -> float:
+    """``ent_coef``, the entropy bonus's coefficient c (learner m's loss is L_m − c·H_m, docs/algorithms.md): a
+    finite real ≥ 0 (a negative c would reward determinism, which no SB3 algorithm means by it)."""
+    return check_real("ent_coef", ent_coef, low=0.0)
+
+
+__all__ = ["DeferredDump", "check_ent_coef", "check_on_policy_arguments"]

@@ -188,6 +188,20 @@ class MultiAgentPolicy(BasePolicy):
             log_prob = self._distribution(features).log_prob(flat_actions)
         return log_prob.reshape(n_samples, self.n_agents).sum(dim=1)
 
+    def agent_entropies(self, obs: th.Tensor) -> th.Tensor:
+        """``(L, N)`` H(π_j(·|s_j; θ_j)) of every agent j of joint samples ``obs (L, N, ...)``; the joint policy's
+        entropy is their sum (the agents' actions are independent given the observations). Safe under ``torch.func``."""
+        n_samples = obs.shape[0]
+        features = self._features(obs, 2)  # (L, N, obs_dim)
+        if self.share_parameters:
+            features = features.reshape(-1, 1, self.obs_dim)
+        if isinstance(self.action_space, spaces.Discrete):  # Categorical's entropy, without its set-up
+            log_pi = th.log_softmax(self.actor(features).reshape(n_samples * self.n_agents, -1), dim=-1)
+            entropy = -(log_pi.exp() * log_pi.clamp(min=th.finfo(log_pi.dtype).min)).sum(-1)
+        else:
+            entropy = self._distribution(features).entropy()
+        return entropy.reshape(n_samples, self.n_agents)
+
     def score_gradients(self, obs: th.Tensor, actions: th.Tensor, weights: th.Tensor) -> th.Tensor:
         """``G[g, m] = ∇_θ Σ_τ weights[g, m, τ] log π(actions[g, τ] | obs[g, τ]; θ)``, flattened in θ's order.
 

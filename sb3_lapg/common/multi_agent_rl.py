@@ -40,6 +40,11 @@ class MultiAgentSetting:
     def log_prob(policy: MultiAgentPolicy, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         return policy.joint_log_prob(obs, actions)
 
+    @staticmethod
+    def entropy(policy: MultiAgentPolicy, obs: th.Tensor) -> th.Tensor:
+        """``(L, N)`` every agent's H(π_j(·|s_j; θ_j)) of joint samples: learner m's bonus is agent m's entropy."""
+        return policy.agent_entropies(obs)
+
     def _by_copy(self, array: np.ndarray) -> np.ndarray:
         """``(n_steps, copies × N, ...)`` → ``(n_steps, copies, N, ...)``."""
         return array.reshape(array.shape[0], self.n_copies, self.n_agents, *array.shape[2:])
@@ -55,6 +60,7 @@ class MultiAgentSetting:
         state_values: np.ndarray | None = None,
         importance: bool = False,
         dtype: th.dtype = th.float32,
+        ent_coef: float = 0.0,
     ) -> LearnerBatch:
         """The batch of one iteration.
 
@@ -64,6 +70,8 @@ class MultiAgentSetting:
         :param dtype: of the weights (float64 for an exact check of the estimator).
         :param importance: also build the :class:`~sb3_lapg.common.batch.ImportanceTerms` (same-sample innovation):
             learner m's ratios are those of the joint policy, under θ̂_m and θ^k.
+        :param ent_coef: c of the entropy bonus; other than 0, the batch has its ``entropy_weights``: learner m's
+            are γ^t on agent m's entropy column (its own agent's entropy), 0 on the others.
         """
         starts = self._by_copy(buffer.episode_starts)
         if not (starts == starts[:, :, :1]).all():
@@ -86,6 +94,9 @@ class MultiAgentSetting:
             losses = np.stack([discounted_losses(-rewards[:, :, m], ids, gamma) for m in range(self.n_agents)], -1)
             amounts = raw_weights - step_weights
         n_episodes = np.full(self.n_agents, copy_episodes.sum())
+        own_agent = np.eye(self.n_agents)[None, :, None, :]  # (1, M, 1, N): learner m weighs agent m's entropy
+        discounts = discounted_losses(np.ones(ids.shape), ids, gamma) if ent_coef else None  # (n, B) γ^t
+        entropy_weights = None
         kept = np.where((ids >= 0)[:, :, None], rewards, 0.0)
         mean_return = float((kept.sum(axis=(0, 1)) / n_episodes).mean())
         obs = self._by_copy(buffer.observations)  # (n, B, N, ...)
@@ -98,6 +109,8 @@ class MultiAgentSetting:
                 terms = importance_terms(slots.gather(losses).transpose(0, 2, 1) * slots.mask[:, None, :],
                                          slots.gather(amounts).transpose(0, 2, 1) * slots.mask[:, None, :],
                                          np.where(slots.mask, 0, -1), buffer.device)
+            if ent_coef:
+                entropy_weights = (slots.gather(discounts) * slots.mask)[:, None, :, None] * own_agent
         else:
             # One group of every copy's samples: learner m's gradient is one weighted sum over all of them, so one
             # vjp with M cotangents gives (1, M, P), not a (copies, M, P) array to be summed afterwards.
@@ -110,6 +123,8 @@ class MultiAgentSetting:
                 episode = np.where(ids >= 0, ids * self.n_copies + copies, -1).reshape(1, n_samples)
                 terms = importance_terms(losses.reshape(n_samples, self.n_agents).T[None],
                                          amounts.reshape(n_samples, self.n_agents).T[None], episode, buffer.device)
+            if ent_coef:
+                entropy_weights = discounts.reshape(1, 1, n_samples, 1) * own_agent
         owner = np.broadcast_to(np.arange(self.n_agents), weights.shape[:2]).copy()
         device = buffer.device
         return LearnerBatch(
@@ -121,4 +136,7 @@ class MultiAgentSetting:
             per_episode=per_episode,
             mean_return=mean_return,
             importance=terms if importance else None,
+            entropy_weights=None if entropy_weights is None else th.as_tensor(entropy_weights, dtype=dtype,
+                                                                              device=device),
+            ent_coef=float(ent_coef),
         )

@@ -39,6 +39,11 @@ class ParallelSetting:
         """log π(a|s; θ) of preprocessed observations (see :meth:`ActorPolicy.distribution_from_preprocessed`)."""
         return policy.distribution_from_preprocessed(obs).log_prob(actions)
 
+    @staticmethod
+    def entropy(policy: ActorPolicy, obs: th.Tensor) -> th.Tensor:
+        """``(L, 1)`` H(π(·|s; θ)) of preprocessed observations (the entropy bonus of ``ent_coef``)."""
+        return policy.distribution_from_preprocessed(obs).entropy()[:, None]
+
     def learner_batch(
         self,
         buffer: RolloutBuffer,
@@ -50,6 +55,7 @@ class ParallelSetting:
         state_values: np.ndarray | None = None,
         importance: bool = False,
         dtype: th.dtype = th.float32,
+        ent_coef: float = 0.0,
     ) -> LearnerBatch:
         """The batch of one iteration.
 
@@ -58,6 +64,7 @@ class ParallelSetting:
             the residuals).
         :param dtype: of the weights (float64 for an exact check of the estimator).
         :param importance: also build the :class:`~sb3_lapg.common.batch.ImportanceTerms` (same-sample innovation).
+        :param ent_coef: c of the entropy bonus; other than 0, the batch has its ``entropy_weights``.
         """
         ids, n_episodes = episode_ids(buffer.episode_starts, last_dones)
         raw_weights = score_weights(-buffer.rewards, ids, gamma, estimator)  # loss ℓ = −reward
@@ -69,6 +76,9 @@ class ParallelSetting:
             if baseline == "critic_loo":  # the residuals' leave-one-out mean at each step: what V_m still misses
                 step_weights = subtract_baseline(step_weights, ids)
         losses = discounted_losses(-buffer.rewards, ids, gamma) if importance else None
+        # γ^t on the kept steps: the weight of ∇H(π(·|s_t)) in the entropy bonus (t from the episode's start)
+        discounts = discounted_losses(np.ones(ids.shape), ids, gamma) if ent_coef else None
+        entropy_weights = None
         returns = mean_episode_returns(buffer.rewards, ids, n_episodes)
         device = buffer.device
         actions = actions_for_log_prob(buffer.actions, buffer.action_space, "cpu").numpy()
@@ -82,6 +92,8 @@ class ParallelSetting:
                 terms = importance_terms(slots.gather(losses)[:, None, :] * slots.mask[:, None, :],
                                          slots.gather(raw_weights - step_weights)[:, None, :] * slots.mask[:, None, :],
                                          np.where(slots.mask, 0, -1), device)
+            if ent_coef:
+                entropy_weights = (slots.gather(discounts) * slots.mask)[:, None, :, None]
         else:
             weights = step_weights.T[:, None, :]
             owner = np.arange(self.n_learners)[:, None]
@@ -90,6 +102,8 @@ class ParallelSetting:
             if importance:
                 terms = importance_terms(losses.T[:, None, :], (raw_weights - step_weights).T[:, None, :], ids.T,
                                          device)
+            if ent_coef:
+                entropy_weights = discounts.T[:, None, :, None]
         return LearnerBatch(
             observations=map_obs(observations, lambda a: th.as_tensor(a, device=device)),
             actions=th.as_tensor(actions, device=device),
@@ -99,4 +113,7 @@ class ParallelSetting:
             per_episode=per_episode,
             mean_return=float(returns.mean()),
             importance=terms if importance else None,
+            entropy_weights=None if entropy_weights is None else th.as_tensor(entropy_weights, dtype=dtype,
+                                                                              device=device),
+            ent_coef=float(ent_coef),
         )

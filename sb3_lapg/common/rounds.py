@@ -124,9 +124,10 @@ def log_round(logger: Logger, ledger: CommunicationLedger, uploads: Uploads, lea
 
 
 def log_entropy(logger: Logger, policy: BasePolicy, buffer: RolloutBuffer, learner_of: np.ndarray, n_learners: int,
-                device: th.device) -> None:
+                device: th.device, ent_coef: float = 0.0) -> None:
     """``train/learner_<m>/entropy``: the mean entropy of learner m's action distribution over its rollout (the
-    collapse that a stale aggregate can cause shows here first)."""
+    collapse that a stale aggregate can cause shows here first); with ``ent_coef`` ≠ 0 also SB3's
+    ``train/entropy_loss``, minus the mean entropy over the rollout's steps (what c multiplies, per step)."""
 
     def rows(a: np.ndarray) -> np.ndarray:
         return a.reshape(-1, *a.shape[2:])
@@ -138,6 +139,8 @@ def log_entropy(logger: Logger, policy: BasePolicy, buffer: RolloutBuffer, learn
     if entropy is None:  # no closed form (e.g. a squashed Gaussian)
         return
     entropy = entropy.reshape(buffer.rewards.shape).cpu().numpy()
+    if ent_coef:
+        logger.record("train/entropy_loss", -float(entropy.mean()))
     for m in range(n_learners):
         logger.record(f"train/learner_{m}/entropy", float(entropy[:, learner_of == m].mean()))
 
