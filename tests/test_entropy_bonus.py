@@ -373,3 +373,23 @@ def test_the_bonus_moves_the_gradient_and_is_logged() -> None:
     model.logger.output_formats = [object()]  # learner_step logs the entropies only for a logger that writes
     model.learner_step()
     assert logged["train/entropy_loss"] < 0 and "train/learner_0/entropy" in logged
+
+
+def test_torchrun_carries_ent_coef(tmp_path) -> None:
+    """The distributed runner: ``ent_coef`` is in the run's fingerprint, every process's model has it (the learners
+    compute their gradients with the same ``learner_step``), and a resume with another value is refused."""
+    from sb3_lapg.torchrun import build_config, simulate
+    from sb3_lapg.torchrun.config import ConfigError
+    from sb3_lapg.torchrun.runner import open_controller
+
+    def config(ent_coef: float, resume: bool = False):
+        return build_config(algo="lapg", env_id="CartPole-v1", n_learners=2, n_timesteps=2 * 32 * 2, seed=0,
+                            conf_file=None, config_name=None, hp=["n_steps=32", f"ent_coef={ent_coef}"],
+                            logdir=str(tmp_path), resume=resume)
+
+    assert "'ent_coef': 0.05" in config(0.05).fingerprint()["hyperparams"]
+    sim = simulate(config(0.05))
+    assert sim.controller.model.ent_coef == 0.05
+    assert all(learner.model.ent_coef == 0.05 for learner in sim.learners)
+    with pytest.raises(ConfigError, match="hyperparams=.*differs from the checkpoint"):
+        open_controller(config(0.1, resume=True))

@@ -48,7 +48,8 @@ class DistPG(AggregatedPolicyGradient):
         :class:`~sb3_lapg.LAPG`)
     :param max_grad_norm: the aggregate step direction is rescaled to this norm when longer (default ``inf``: none;
         see :class:`~sb3_lapg.LAPG`)
-    :param ent_coef: only 0 (see :class:`~sb3_lapg.LAPG`)
+    :param ent_coef: c ≥ 0, the entropy bonus of every learner's loss, L_m − c·H_m (default 0: none; see
+        :class:`~sb3_lapg.LAPG`)
     :param stats_window_size: window size for the rollout logging (episodes)
     :param tensorboard_log: the log location for TensorBoard (if None, no logging)
     :param policy_kwargs: additional arguments for the policy; the default optimizer is Adam (the paper's is

@@ -139,8 +139,11 @@ class LAPG(AggregatedPolicyGradient):
         movement term sees the step actually taken (‖θ^{k+1} − θ^k‖², or α²‖clipped ∇̂^k‖² with
         ``movement="gradient"``); ``train/grad_norm`` logs the unclipped norm. Default ``inf``: no clipping, the
         paper's step (SB3's A2C uses 0.5)
-    :param ent_coef: only 0 (the default) is accepted: the estimators are unbiased for the return's gradient, and an
-        entropy bonus would change what the innovations and eq. (15) measure; any other value is a one-line error
+    :param ent_coef: c ≥ 0, SB3's entropy bonus: learner m's loss is L_m − c·H_m, H_m its policy's entropy at the
+        states it visited, held fixed (the pathwise term, as in A2C/PPO: not the gradient of an entropy-regularised
+        return), γ^t per step and per episode as the loss; at θ̂_m (same-sample innovation) weighted by the prefix
+        ratio; in the multi-agent setting learner m carries its own agent's entropy. The innovations and eq. (15)
+        then include the entropy term's change. Default 0: none (docs/algorithms.md, Entropy bonus)
     :param stats_window_size: window size for the rollout logging (episodes)
     :param tensorboard_log: the log location for TensorBoard (if None, no logging)
     :param policy_kwargs: additional arguments for the policy; the default optimizer is Adam (the paper's Section V
