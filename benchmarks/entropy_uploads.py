@@ -3,6 +3,7 @@ Entropy bonus): the innovation then includes the change of the entropy term, so 
 where that change is not negligible. A few seeds, short: an indication, not a sweep.
 
     python benchmarks/entropy_uploads.py --timesteps 50000 --seeds 0 1 2
+    python benchmarks/entropy_uploads.py --timesteps 50000 --seeds 0 --ent-coefs 0.1 1.0
 """
 
 from __future__ import annotations
@@ -33,9 +34,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=50_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--ent-coefs", type=float, nargs="+", default=[0.01], help="the variants, after ent_coef=0")
     args = parser.parse_args()
     for seed in args.seeds:
-        for ent_coef in (0.0, 0.01):  # the package default first, the variant as the labelled row
+        for ent_coef in (0.0, *args.ent_coefs):  # the package default first, the variants as labelled rows
             row = run(ent_coef, args.timesteps, seed)
             print(f"seed={seed}, " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                                               for k, v in row.items()), flush=True)

@@ -283,7 +283,6 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
             self.logger.dump(self.num_timesteps)
         return self
 
-
     def _setup_model_buffers(self) -> None:
         self.rollout_buffer = self.rollout_buffer_class(
             self.n_steps, self.observation_space, self.action_space, device=self.device, gamma=self.gamma,
@@ -354,10 +353,9 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         inputs = critic_inputs(self.rollout_buffer, self.layout, self.device) if kind == "critic" else None
         values = self._critic_values(inputs) if inputs is not None else None
         applied = "critic_loo" if kind == "critic" and self.critics.leave_one_out else kind
-        batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma,
-                                            self.estimator, per_episode=self.rule.per_episode_gradients,
-                                            baseline=applied, state_values=values, importance=anchors is not None,
-                                            ent_coef=self.ent_coef)
+        batch = self._setting.learner_batch(self.rollout_buffer, self._last_episode_starts, self.gamma, self.estimator,
+                                            per_episode=self.rule.per_episode_gradients, baseline=applied,
+                                            state_values=values, importance=anchors is not None, ent_coef=self.ent_coef)
         fresh, estimated_sigma2 = gradients.learner_gradients(self.policy, self._setting.log_prob, batch,
                                                               self.n_learners, self._setting.entropy)
         update_running_statistics(self.policy, batch.observations)  # batch-norm layers, once per iteration
@@ -426,9 +424,8 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         :param batch: the batch, built with ``importance=True``.
         :param anchors: ``(M, P)`` θ̂_m of every learner.
         """
-        return gradients.same_sample_gradients(self.policy, self._setting.log_prob, batch,
-                                               self._check_anchors(anchors), self.estimator, self.rule.is_clip,
-                                               self._setting.entropy)
+        return gradients.same_sample_gradients(self.policy, self._setting.log_prob, batch, self._check_anchors(anchors),
+                                               self.estimator, self.rule.is_clip, self._setting.entropy)
 
     def apply_uploads(self, uploads: Uploads, learning_rate: float) -> AppliedUploads:
         """The controller's side of iteration k (eqs. (11)–(12)), given what the learners sent.

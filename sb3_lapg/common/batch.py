@@ -27,7 +27,7 @@ class LearnerBatch:
     :param per_episode: whether each weighting is one episode (needed for the variance estimate).
     :param mean_return: mean over learners of the mean undiscounted episode return each learner saw.
     :param entropy_weights: ``(G, K, L, E)`` γ^t (t from the episode's start; 0 on padding and dropped steps), the
-        weight of ∇H_e(π(·|s_τ)) in weighting k's entropy bonus, E the entropies the setting gives per sample (the
+        weight of ∇H_e(π(· | s_τ)) in weighting k's entropy bonus, E the entropies the setting gives per sample (the
         policy's, or each agent's: column m for learner m); ``None`` when ``ent_coef`` is 0.
     :param ent_coef: c, the entropy bonus's coefficient: learner m's loss is L_m − c·H_m (docs/algorithms.md).
     """

@@ -244,10 +244,10 @@ def entropy_importance_weights(
 ) -> th.Tensor:
     """Per-step weights of the entropy bonus's pathwise term at θ̂ from samples of θ^k (same-sample innovation).
 
-    The entropy H(π(·|s_t; θ)) does not depend on a_t, but whether the episode reaches step t and in which state is
+    The entropy H(π(· | s_t; θ)) does not depend on a_t, but whether the episode reaches step t and in which state is
     decided by the actions before it, so its expectation under θ̂ is estimated with the PREFIX ratio
     ρ_{0:t−1} = Π_{τ'<t} π(a_τ'|s_τ'; θ̂)/π(a_τ'|s_τ'; θ^k) (1 at an episode's first step; min(ρ_{0:t−1}, c) when
-    ``clip`` is c): the weight of ∇H(π(·|s_t; θ̂)) is ρ_{0:t−1} γ^t. Computed as ``weights`` plus a correction
+    ``clip`` is c): the weight of ∇H(π(· | s_t; θ̂)) is ρ_{0:t−1} γ^t. Computed as ``weights`` plus a correction
     proportional to ρ − 1, in float64 and from log ρ, so that ratios of exactly 1 give ``weights`` bit for bit.
 
     :param weights: ``(G, K, L, E)`` the ordinary weights γ^t of the entropies (0 on padding and dropped steps).

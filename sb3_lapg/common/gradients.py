@@ -5,7 +5,7 @@
 - :func:`importance_weights`: the per-step weights of ∇̂_m^IS(θ̂_m), the gradient at a learner's anchor θ̂_m
   estimated from the batch sampled under θ^k;
 - :func:`same_sample_gradients`: ∇̂_m^IS(θ̂_m) itself, one batched vjp over the learners' parameter sets;
-- :func:`entropy_gradients`: with ``ent_coef`` c ≠ 0, the entropy bonus's term −c Σ_τ e_τ ∇H(π(·|s_τ)) of each
+- :func:`entropy_gradients`: with ``ent_coef`` c ≠ 0, the entropy bonus's term −c Σ_τ e_τ ∇H(π(· | s_τ)) of each
   weighting, at θ^k or (importance weighted by the prefix ratio) at θ̂_m, added to both of the above.
 
 The algorithms call these from :meth:`~sb3_lapg.common.base_class.AggregatedPolicyGradient.learner_step`; each is
@@ -83,7 +83,7 @@ def log_prob_function(policy: BasePolicy, setting_log_prob: SettingLogProb, batc
 def entropy_gradients(policy: BasePolicy, setting_entropy: SettingEntropy, batch: LearnerBatch,
                       anchors: th.Tensor | None = None, log_ratio: th.Tensor | None = None,
                       is_clip: float | None = None) -> th.Tensor:
-    """``(G, K, P)`` the entropy bonus's term of every weighting, −c Σ_τ Σ_e e_{τ,e} ∇_θ H_e(π(·|s_τ; θ)), the states
+    """``(G, K, P)`` the entropy bonus's term of every weighting, −c Σ_τ Σ_e e_{τ,e} ∇_θ H_e(π(· | s_τ; θ)), the states
     held fixed (the pathwise term, as A2C's and PPO's entropy loss): c = ``batch.ent_coef``, e = its
     ``entropy_weights`` (γ^t). At θ^k (``anchors=None``), or at each weighting's learner's θ̂_m, from the batch
     sampled under θ^k: then e_τ is multiplied by the prefix ratio ρ_{0:t−1} of ``log_ratio`` ``(G, K, L)``

@@ -189,7 +189,7 @@ class MultiAgentPolicy(BasePolicy):
         return log_prob.reshape(n_samples, self.n_agents).sum(dim=1)
 
     def agent_entropies(self, obs: th.Tensor) -> th.Tensor:
-        """``(L, N)`` H(π_j(·|s_j; θ_j)) of every agent j of joint samples ``obs (L, N, ...)``; the joint policy's
+        """``(L, N)`` H(π_j(· | s_j; θ_j)) of every agent j of joint samples ``obs (L, N, ...)``; the joint policy's
         entropy is their sum (the agents' actions are independent given the observations). Safe under ``torch.func``."""
         n_samples = obs.shape[0]
         features = self._features(obs, 2)  # (L, N, obs_dim)

@@ -42,7 +42,7 @@ class MultiAgentSetting:
 
     @staticmethod
     def entropy(policy: MultiAgentPolicy, obs: th.Tensor) -> th.Tensor:
-        """``(L, N)`` every agent's H(π_j(·|s_j; θ_j)) of joint samples: learner m's bonus is agent m's entropy."""
+        """``(L, N)`` every agent's H(π_j(· | s_j; θ_j)) of joint samples: learner m's bonus is agent m's entropy."""
         return policy.agent_entropies(obs)
 
     def _by_copy(self, array: np.ndarray) -> np.ndarray:

@@ -41,7 +41,7 @@ class ParallelSetting:
 
     @staticmethod
     def entropy(policy: ActorPolicy, obs: th.Tensor) -> th.Tensor:
-        """``(L, 1)`` H(π(·|s; θ)) of preprocessed observations (the entropy bonus of ``ent_coef``)."""
+        """``(L, 1)`` H(π(· | s; θ)) of preprocessed observations (the entropy bonus of ``ent_coef``)."""
         return policy.distribution_from_preprocessed(obs).entropy()[:, None]
 
     def learner_batch(
@@ -76,7 +76,7 @@ class ParallelSetting:
             if baseline == "critic_loo":  # the residuals' leave-one-out mean at each step: what V_m still misses
                 step_weights = subtract_baseline(step_weights, ids)
         losses = discounted_losses(-buffer.rewards, ids, gamma) if importance else None
-        # γ^t on the kept steps: the weight of ∇H(π(·|s_t)) in the entropy bonus (t from the episode's start)
+        # γ^t on the kept steps: the weight of ∇H(π(· | s_t)) in the entropy bonus (t from the episode's start)
         discounts = discounted_losses(np.ones(ids.shape), ids, gamma) if ent_coef else None
         entropy_weights = None
         returns = mean_episode_returns(buffer.rewards, ids, n_episodes)
