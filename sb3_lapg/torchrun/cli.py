@@ -19,6 +19,7 @@ import torch as th
 from sb3_lapg.common.errors import NonFiniteError
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.frontend import EXIT_USAGE, OneLineParser
+from sb3_lapg.torchrun import progress
 from sb3_lapg.torchrun.auth import SECRET_ENV, MessageAuth, read_secret
 from sb3_lapg.torchrun.config import ConfigError, RunConfig, build_config
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller
@@ -74,6 +75,9 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--secret-file", default=None,
                         help=f"file holding the run's shared secret: every message is authenticated with HMAC-SHA256 "
                         f"(default: ${SECRET_ENV} if set, else no authentication)")
+    parser.add_argument("--progress", "--progress-bar", dest="progress", action="store_true",
+                        help="a progress bar of the run's iterations on the controller, as train's --progress (needs "
+                        "tqdm and rich; --progress-bar is an alias)")
     parser.add_argument("-v", "--verbose", type=int, default=0, help="1: SB3's table per iteration on rank 0")
     return parser
 
@@ -101,6 +105,7 @@ def config_from_args(args: argparse.Namespace, n_learners: int | None) -> RunCon
         link_latency_ms=args.link_latency_ms, link_bandwidth_mbps=args.link_bandwidth_mbps,
         checkpoint_every=args.checkpoint_every, resume=args.resume, device=args.device,
         torch_threads=args.torch_threads, verbose=args.verbose, trust_file=args.trust_file,
+        progress=args.progress,
     )
     return config
 
@@ -159,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     loud = rank == 0 or os.environ.get("LOCAL_RANK", "0") == "0"
     try:
         args = make_parser().parse_args(argv)
+        if args.progress and rank == 0:  # only the controller draws it: a missing tqdm/rich is said before the run
+            progress.rich_tqdm()
         secret = read_secret(args.secret_file)
         if args.simulate:
             if launched:
@@ -183,8 +190,9 @@ def main(argv: list[str] | None = None) -> int:
             _LOCKS.enter_context(_locked(config))  # held until the controller exits (os._exit releases it)
             _check_run_dir(config, args.overwrite)
         role = open_controller(config) if rank == 0 else Learner(config, rank - 1)
-    except (ConfigError, gym.error.Error, ValueError) as error:
-        # ValueError: the algorithm's own argument validation, whose messages name the argument
+    except (ConfigError, gym.error.Error, ValueError, ImportError) as error:
+        # ValueError: the algorithm's own argument validation, whose messages name the argument; ImportError: an
+        # optional dependency (--progress needs tqdm and rich)
         return _user_error(_first_line(error), loud)
     except OSError as error:  # a missing, read-only or full log folder: name the path
         where = f"'{error.filename}': " if error.filename else ""

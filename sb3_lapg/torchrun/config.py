@@ -57,6 +57,8 @@ class RunConfig(core_config.AlgoHyperparams):
     :param device: torch device of the policies.
     :param torch_threads: intra-op threads per process (1: many processes share few cores).
     :param verbose: 0 quiet, 1 one line per iteration on the controller.
+    :param progress: a progress bar of the run's iterations on the controller (``--progress``; not part of the run's
+        fingerprint: a resumed run may show it or not).
     :param trust_file: resume from a checkpoint by unpickling it as SB3 does (``--trust-file``), for a file that needs
         it and comes from a source you trust (see docs/security.md); not part of the run's fingerprint.
     """
@@ -83,6 +85,7 @@ class RunConfig(core_config.AlgoHyperparams):
     torch_threads: int = 1
     verbose: int = 0
     trust_file: bool = False
+    progress: bool = False
 
 
     @property
@@ -313,5 +316,6 @@ def _check_run_options(options: dict[str, Any]) -> None:
                               f"[1, {RUN_OPTION_BOUNDS[key]}]")
     if "verbose" in options and (not _is_int(options["verbose"]) or not 0 <= options["verbose"] <= 2):
         raise ConfigError(f"--verbose {short(options['verbose'])} is invalid: it must be 0, 1 or 2")
-    if not isinstance(options.get("trust_file", False), bool):
-        raise ConfigError(f"trust_file={short(options['trust_file'])} is invalid: it must be True or False")
+    for key in ("trust_file", "progress"):
+        if not isinstance(options.get(key, False), bool):
+            raise ConfigError(f"{key}={short(options[key])} is invalid: it must be True or False")

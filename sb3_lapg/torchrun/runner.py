@@ -51,6 +51,7 @@ from sb3_lapg.torchrun.auth import SECRET_ENV, AuthError, MessageAuth
 from sb3_lapg.torchrun.config import RunConfig
 from sb3_lapg.torchrun.controller import CHECKPOINT, Controller, IterationResult
 from sb3_lapg.torchrun.learner import Learner
+from sb3_lapg.torchrun.progress import IterationBar
 from sb3_lapg.torchrun.protocol import (
     FLAG_CHECKPOINT,
     FLAG_FORCE_UPLOAD,
@@ -151,6 +152,8 @@ class ControllerLoop:
                          for m in range(config.n_learners)]
         for m in range(config.n_learners):
             self._post(m, "report")
+        #: ``--progress``: the bar of the run's iterations, from the checkpoint's count on a resume
+        self.bar = IterationBar(config.n_iterations, controller.iterations_done) if config.progress else None
 
     # ---- receiving
     def _post(self, m: int, kind: str) -> None:
@@ -302,6 +305,8 @@ class ControllerLoop:
     def iteration(self, checkpoint: bool = False) -> IterationResult:
         """One iteration (:func:`controller_iteration`); ``checkpoint``: write a checkpoint after it in any case."""
         result = controller_iteration(self.ctrl, self.log, self.config, self.exchange, checkpoint)
+        if self.bar is not None:
+            self.bar.update()
         for m in np.flatnonzero(result.refused if result.refused is not None else []):
             self.channels[m].synced = False  # its copy of ∇̂_m(θ̂_m) took the refused upload: resync it
         return result
@@ -321,6 +326,8 @@ class ControllerLoop:
         """Mark the run finished in the store (a learner that lost the controller then knows it may exit 0), and
         send STOP to every learner that is not dead; wait a little for those that are *in* or refused to take it
         (an *out* one may stay stalled for long)."""
+        if self.bar is not None:
+            self.bar.close()
         if self.store is not None:
             with contextlib.suppress(Exception):  # the store is a convenience for the learners' exit status
                 self.store.set(FINISHED_KEY, str(self.ctrl.iterations_done))
