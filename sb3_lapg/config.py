@@ -37,8 +37,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack, VecNormalize
 
+from sb3_lapg.common import normalization
 from sb3_lapg.common.base_class import AggregatedPolicyGradient, baseline_kind
 from sb3_lapg.common.critics import resolve_critic_kwargs
+from sb3_lapg.common.normalization import GYM_RUNNING
 from sb3_lapg.distpg import DistPG
 from sb3_lapg.envs import COOPERATIVE_NAVIGATION_ID, cooperative_navigation_v0
 from sb3_lapg.lapg import LAPG
@@ -74,16 +76,19 @@ IMPORT_KINDS: dict[str, type] = {"callback": BaseCallback, "env_wrapper": gym.Wr
                                  "vec_env_wrapper": VecEnvWrapper}
 #: functions (not classes) allowed as ``vec_env_wrapper``: they build the paper's two settings from a VecEnv
 VEC_ENV_FACTORIES = ("sb3_lapg.zoo.wrappers.learner_reward_scales", "sb3_lapg.zoo.wrappers.agent_learners")
-#: wrapper classes refused although they are of the right kind: they do what the refused keys ``normalize`` and
-#: ``frame_stack`` would do (change the data the estimators see, with state that ``model.save`` does not keep)
-REFUSED_WRAPPERS: tuple[type, ...] = (VecNormalize, VecFrameStack, gym.wrappers.NormalizeObservation,
-                                      gym.wrappers.NormalizeReward, gym.wrappers.FrameStackObservation)
+#: wrapper classes refused although they are of the right kind: they normalise with running statistics, as the
+#: refused key ``normalize`` would (:mod:`sb3_lapg.common.normalization` says why; the constructor refuses them
+#: too). A ``VecNormalize`` with ``training: false`` (a fixed transform) is accepted; frame stacking is accepted.
+REFUSED_WRAPPERS: tuple[type, ...] = (VecNormalize, *GYM_RUNNING)
+#: largest ``frame_stack`` (RL Zoo's key: a ``VecFrameStack`` of this many frames around the VecEnv)
+MAX_FRAME_STACK = 64
 
 #: keys of an entry that are not constructor arguments of the algorithm
 RUN_KEYS = ("env_id", "n_envs", "n_timesteps", "policy", "policy_kwargs", "env_kwargs", "env_wrapper",
-            "vec_env_wrapper", "callback")
-#: RL Zoo keys that this package refuses (they would change the data the estimators see)
-UNSUPPORTED_KEYS = ("normalize", "frame_stack", "monitor_kwargs", "replay_buffer_class", "replay_buffer_kwargs")
+            "vec_env_wrapper", "callback", "frame_stack")
+#: RL Zoo keys that this package refuses (they would change the data the estimators see; ``normalize``: see
+#: :mod:`sb3_lapg.common.normalization`)
+UNSUPPORTED_KEYS = ("normalize", "monitor_kwargs", "replay_buffer_class", "replay_buffer_kwargs")
 #: constructor arguments set by the runner, never by the file
 RESERVED_ARGS = ("self", "policy", "env", "n_envs", "tensorboard_log", "policy_kwargs", "verbose", "seed", "device",
                  "_init_setup_model")
@@ -385,10 +390,23 @@ def import_class(path: Any, kind: str, where: str) -> Callable[..., Any]:
         what = "a function" if inspect.isroutine(target) else type(target).__name__
         raise ConfigError(f"{where}: {kind} {short(path)} is refused: it is {what}, not a subclass of "
                           f"{base.__module__}.{base.__qualname__}")
-    if issubclass(target, REFUSED_WRAPPERS):
-        raise ConfigError(f"{where}: {kind} {short(path)} is refused: normalising and frame-stacking wrappers "
-                          "change what the learners see (as the refused keys normalize and frame_stack would)")
     return target
+
+
+def check_normaliser(target: Any, kwargs: dict[str, Any], kind: str, path: Any, where: str) -> None:
+    """Refuse a wrapper that normalises with running statistics (as the constructor does, in the same words): a
+    :data:`REFUSED_WRAPPERS` class, except a ``VecNormalize`` with ``training: false`` or nothing to normalise."""
+    if not (isinstance(target, type) and issubclass(target, REFUSED_WRAPPERS)):
+        return
+    if issubclass(target, VecNormalize):
+        given = {"training": True, "norm_obs": True, "norm_reward": True, **kwargs}
+        if not (given["training"] and (given["norm_obs"] or given["norm_reward"])):
+            return
+        found = (f"VecNormalize(training={given['training']}, norm_obs={given['norm_obs']}, "
+                 f"norm_reward={given['norm_reward']})")
+    else:
+        found = short(path)
+    raise ConfigError(f"{where}: {kind} {found} is refused: {normalization.WHY}; {normalization.INSTEAD}")
 
 
 def check_kwargs(target: Callable[..., Any], kwargs: dict[str, Any], positional: int, where: str) -> None:
@@ -432,6 +450,7 @@ def resolve_wrappers(value: Any, kind: str, where: str) -> list[tuple[Callable[.
             path, kwargs = item, {}
         target = import_class(path, kind, where)
         check_kwargs(target, kwargs, 0 if kind == "callback" else 1, f"{where}: {kind} {short(path)}")
+        check_normaliser(target, kwargs, kind, path, where)
         out.append((target, dict(kwargs)))
     return out
 
@@ -569,6 +588,8 @@ class ExperimentConfig(AlgoHyperparams):
     :param env_wrappers: gym wrappers for every sub-env, ``[(callable, kwargs), ...]``.
     :param vec_env_wrappers: VecEnv wrappers applied in order after the VecEnv is made.
     :param callbacks: extra callbacks, ``[(class, kwargs), ...]``.
+    :param frame_stack: RL Zoo's ``frame_stack``: a ``VecFrameStack`` of this many frames around the VecEnv, after
+        the VecEnv wrappers as RL Zoo applies it (``None``: none).
     :param hyperparams: the algorithm's own arguments (``learning_rate``, ``n_steps``, ``estimator``, ...).
     :param source: ``file:line`` of the entry.
     :param raw: the entry as read (what the run directory records).
@@ -585,6 +606,7 @@ class ExperimentConfig(AlgoHyperparams):
     env_wrappers: list[tuple[Callable[..., Any], dict[str, Any]]] = field(default_factory=list)
     vec_env_wrappers: list[tuple[Callable[..., Any], dict[str, Any]]] = field(default_factory=list)
     callbacks: list[tuple[Callable[..., Any], dict[str, Any]]] = field(default_factory=list)
+    frame_stack: int | None = None
     hyperparams: dict[str, Any] = field(default_factory=dict)
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
@@ -619,6 +641,8 @@ class ExperimentConfig(AlgoHyperparams):
                 env = fn(env, **kwargs)
                 if not isinstance(env, VecEnv):
                     raise TypeError(f"{fn.__qualname__} returned {type(env).__name__}, not a VecEnv")
+            if self.frame_stack is not None:  # where RL Zoo stacks: after the VecEnv wrappers
+                env = VecFrameStack(env, self.frame_stack)
         except (ValueError, TypeError, AssertionError, AttributeError, KeyError, IndexError,
                 gym.error.Error) as error:  # Gymnasium checks with assert; a wrapper's wrong argument raises anything
             raise ConfigError(f"{self.source}: {key}: {_one_line(error) or type(error).__name__}") from None
@@ -684,6 +708,9 @@ def build_experiment(config: ConfigFile, name: str, algo: str, overrides: dict[s
 
     valid = sorted({*RUN_KEYS, *algo_arguments(algo)})
     for key in entry:
+        if key == "normalize":  # RL Zoo's VecNormalize(training=True): running statistics
+            raise ConfigError(f"{at(key)}: normalize (RL Zoo's VecNormalize with running statistics) is refused: "
+                              f"{normalization.WHY}; {normalization.INSTEAD}")
         if key in UNSUPPORTED_KEYS:
             raise ConfigError(f"{at(key)}: {short(key)} is not supported by sb3-lapg (it would change what the "
                               "learners see); remove it")
@@ -738,6 +765,8 @@ def build_experiment(config: ConfigFile, name: str, algo: str, overrides: dict[s
         env_wrappers=resolve_wrappers(entry.get("env_wrapper"), "env_wrapper", at("env_wrapper")),
         vec_env_wrappers=resolve_wrappers(entry.get("vec_env_wrapper"), "vec_env_wrapper", at("vec_env_wrapper")),
         callbacks=resolve_wrappers(entry.get("callback"), "callback", at("callback")),
+        frame_stack=(None if entry.get("frame_stack") is None
+                     else _check_count(entry["frame_stack"], "frame_stack", at("frame_stack"), MAX_FRAME_STACK)),
         hyperparams=hyperparams,
         source=config.where(name),
         raw=dict(config.data[name]),

@@ -100,7 +100,7 @@ def test_unknown_key_names_file_line_and_valid_keys(tmp_path) -> None:
 
 
 @pytest.mark.parametrize(("extra", "match"), [
-    ("  normalize: true\n", "'normalize' is not supported"),
+    ("  normalize: true\n", "normalize .RL Zoo's VecNormalize with running statistics. is refused"),
     ("  env_kwargs: {foo: 1}\n", "unknown env_kwargs key 'foo'"),
     ("  vec_env_wrapper: os.system\n", "outside the allowed packages"),
     ("  env_wrapper: sb3_lapg.nothing.Here\n", "cannot be imported"),

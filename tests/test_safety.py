@@ -108,10 +108,10 @@ def test_pickle_writer_is_refused_and_writes_nothing(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("extra", "match"), [
-    ("  vec_env_wrapper: stable_baselines3.common.vec_env.VecNormalize\n", "normalising"),
-    ("  vec_env_wrapper:\n    - stable_baselines3.common.vec_env.VecNormalize: {norm_reward: true}\n", "normalising"),
-    ("  vec_env_wrapper: {stable_baselines3.common.vec_env.VecFrameStack: {n_stack: 4}}\n", "frame-stacking"),
-    ("  env_wrapper: gymnasium.wrappers.NormalizeReward\n", "normalising"),
+    ("  vec_env_wrapper: stable_baselines3.common.vec_env.VecNormalize\n", "running statistics"),
+    ("  vec_env_wrapper:\n    - stable_baselines3.common.vec_env.VecNormalize: {norm_reward: true}\n",
+     "running statistics"),
+    ("  env_wrapper: gymnasium.wrappers.NormalizeReward\n", "running statistics"),
     # right package, wrong kind: a VecEnv wrapper as a gym wrapper, a gym wrapper as a callback, a plain class
     ("  env_wrapper: sb3_lapg.wrappers.LearnerRewardScale\n", "not a subclass of gymnasium.core.Wrapper"),
     ("  callback: gymnasium.wrappers.TimeLimit\n", "not a subclass of stable_baselines3.common.callbacks"),

@@ -148,7 +148,7 @@ def test_a_python_module_path_is_read_as_rl_zoo_reads_it(tmp_path, monkeypatch, 
 def test_python_configs_pass_the_same_validator_as_yaml(tmp_path, capsys) -> None:
     log = tmp_path / "runs.log"
     for extra, message in ((", learnin_rate=0.1", "['CartPole-v1']['learnin_rate']: unknown key 'learnin_rate'"),
-                           (", normalize=True", "normalize' is not supported by sb3-lapg"),
+                           (", normalize=True", "normalize (RL Zoo's VecNormalize with running statistics) is refused"),
                            (", env_wrapper=['os.system']", "is outside the allowed packages"),
                            (", env_kwargs={'x:__import__(\"os\")#': 1}", "must be Python identifiers")):
         conf = write_py(tmp_path / "bad.py", log, extra)

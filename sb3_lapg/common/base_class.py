@@ -42,6 +42,7 @@ from sb3_lapg.common.logging_steps import DeferredDump, check_on_policy_argument
 from sb3_lapg.common.model_state import ModelState, rule_hyperparameter
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
+from sb3_lapg.common.normalization import RefusesRunningNormalization
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
 from sb3_lapg.common.rollouts import EpisodeRollouts, check_n_episodes
@@ -66,7 +67,8 @@ SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
 DEFAULT_N_ENVS = 5
 
 
-class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, ModelState, OnPolicyAlgorithm):
+class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, ModelState, RefusesRunningNormalization,
+                               OnPolicyAlgorithm):
     """Base class of :class:`~sb3_lapg.DistPG` and :class:`~sb3_lapg.LAPG`: an SB3 on-policy algorithm that steps
     along an aggregate of M learners' policy gradients. Subclasses choose the communication rule
     (:attr:`rule_class`, built by :meth:`make_rule`). See :class:`~sb3_lapg.LAPG` for the arguments and their paper
@@ -281,7 +283,6 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         if self.logger.name_to_value:  # values recorded after the last dump (e.g. by a callback)
             self.logger.dump(self.num_timesteps)
         return self
-
 
     def _setup_model_buffers(self) -> None:
         self.rollout_buffer = self.rollout_buffer_class(

@@ -47,6 +47,8 @@ class RunConfig(core_config.AlgoHyperparams):
     :param hyperparams: algorithm arguments (``learning_rate``, ``n_steps``, ``gamma``, ``D``, ``xi``, ...).
     :param reward_scales: c_m, learner m's reward multiplier (heterogeneous losses ℓ_m); ``None``: all 1.
     :param env_wrappers: gym wrappers of every learner's env, ``[(callable, kwargs), ...]`` (YAML ``env_wrapper``).
+    :param frame_stack: a ``VecFrameStack`` of this many frames around each learner's env (YAML ``frame_stack``, as
+        ``sb3-lapg train`` applies it); ``None``: none.
     :param logdir: where the controller writes its CSVs, TensorBoard events and checkpoint.
     :param learner_timeout_s: how long the controller waits for a learner's report and upload in one iteration.
     :param controller_timeout_s: how long a learner waits for the controller before it exits.
@@ -74,6 +76,7 @@ class RunConfig(core_config.AlgoHyperparams):
     hyperparams: dict[str, Any] = field(default_factory=dict)
     reward_scales: list[float] | None = None
     env_wrappers: list[Wrapper] = field(default_factory=list)
+    frame_stack: int | None = None
     logdir: str = "logs/distributed"
     learner_timeout_s: float = 60.0
     controller_timeout_s: float = 600.0
@@ -104,6 +107,7 @@ class RunConfig(core_config.AlgoHyperparams):
         data["hyperparams"] = hyperparams
         out = {key: repr(data[key]) for key in (*keys, "n_episodes")}
         # a function's repr holds its address; its dotted name is stable across processes and restarts
+        out["frame_stack"] = repr(self.frame_stack)
         out["env_wrappers"] = repr([(f"{fn.__module__}.{fn.__qualname__}", kwargs) for fn, kwargs in self.env_wrappers])
         return out
 
@@ -126,6 +130,8 @@ def _check_hp(hp: dict[str, Any], algo: str, flag: str) -> None:
     """Override pairs, checked here so the message names ``flag`` (the core loader would name a file line)."""
     valid = sorted({*core_config.RUN_KEYS, *DIST_KEYS, *allowed_hyperparams(algo)})
     for key, value in hp.items():
+        if key == "normalize":  # refused by the core loader, in the words of every entry point
+            continue
         if key not in valid:
             raise ConfigError(f"{flag} {key}: hyper-parameter {short(key)} is unknown for --algo {algo}; "
                               f"allowed: {valid}")
@@ -237,7 +243,8 @@ def build_config(
     return RunConfig(algo=algo, env_id=env_id, n_learners=int(n_learners), n_timesteps=int(n_timesteps),
                      seed=int(seed), policy=experiment.policy, policy_kwargs=dict(experiment.policy_kwargs),
                      env_kwargs=dict(experiment.env_kwargs), hyperparams=dict(experiment.hyperparams),
-                     reward_scales=scales, env_wrappers=list(experiment.env_wrappers), **run_options)
+                     reward_scales=scales, env_wrappers=list(experiment.env_wrappers),
+                     frame_stack=experiment.frame_stack, **run_options)
 
 
 #: the one VecEnv wrapper the runner honours: learner m's reward scale c_m, which each learner applies itself

@@ -230,7 +230,7 @@ def _same_value(saved: str | None, current: str) -> bool:
 def _check_same_run(saved: dict[str, str] | None, current: dict[str, str], path: str) -> None:
     if saved is None:
         raise ConfigError(f"--resume: {path!r} was not written by sb3_lapg.torchrun (no run fingerprint)")
-    saved = _with_sampling(saved)
+    saved = {"frame_stack": repr(None), **_with_sampling(saved)}  # a run before frame_stack was honoured had none
     for key, value in current.items():
         if not _same_value(saved.get(key), value):
             raise ConfigError(f"--resume: {key}={value} differs from the checkpoint's {key}={saved.get(key)}; "

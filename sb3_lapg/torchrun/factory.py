@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecFrameStack
+from stable_baselines3.common.vec_env.stacked_observations import StackedObservations
 
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
 from sb3_lapg.torchrun.config import RunConfig
@@ -51,28 +52,37 @@ class SpacesVecEnv(VecEnv):
 
 
 def probe_spaces(config: RunConfig) -> tuple[gym.Space, gym.Space, Any]:
-    """Observation space, action space and spec of the env (one instance, closed at once)."""
-    env = gym.make(config.env_id, **config.env_kwargs)
+    """Observation space, action space and spec of a learner's env as the learners see it (its gym wrappers and
+    frame stacking applied; one instance, closed at once)."""
+    env = _wrapped(config)(gym.make(config.env_id, **config.env_kwargs))
     try:
-        return env.observation_space, env.action_space, env.spec
+        space = env.observation_space
+        if config.frame_stack is not None:  # what VecFrameStack gives, without stepping an env
+            space = StackedObservations(1, config.frame_stack, space).stacked_observation_space
+        return space, env.action_space, env.spec
     finally:
         env.close()
 
 
-def make_learner_env(config: RunConfig, learner: int) -> VecEnv:
-    """Learner m's own environment: a one-env VecEnv (``Monitor``, then the config's gym wrappers), its reward
-    scaled by c_m if given."""
-    wrappers = config.env_wrappers
-
+def _wrapped(config: RunConfig) -> Callable[[gym.Env], gym.Env]:
     def wrap(env: gym.Env) -> gym.Env:
-        for fn, kwargs in wrappers:
+        for fn, kwargs in config.env_wrappers:
             env = fn(env, **kwargs)
         return env
 
+    return wrap
+
+
+def make_learner_env(config: RunConfig, learner: int) -> VecEnv:
+    """Learner m's own environment: a one-env VecEnv (``Monitor``, then the config's gym wrappers), its reward
+    scaled by c_m if given, its observations frame-stacked if ``frame_stack`` is set (a one-env ``VecFrameStack``
+    per learner is the M-env one of ``sb3-lapg train``, sub-env by sub-env)."""
     venv = make_vec_env(config.env_id, n_envs=1, env_kwargs=config.env_kwargs,
-                        wrapper_class=wrap if wrappers else None)
+                        wrapper_class=_wrapped(config) if config.env_wrappers else None)
     if config.reward_scales is not None:
         venv = LearnerRewardScale(venv, [config.reward_scales[learner]])
+    if config.frame_stack is not None:
+        venv = VecFrameStack(venv, config.frame_stack)
     return venv
 
 

@@ -11,3 +11,6 @@ N_ENVS = (f"LAPG/DistPG's learners are the sub-envs: learn() on an env with anot
 ENV_ID_ENVS = (f"given an env id, LAPG/DistPG make 5 sub-envs (learners), not 1 ({_TABLE}: env id)")
 PPO_A2C_OPTIONS = (f"the test is about PPO's mini-batches / advantage normalisation, options LAPG/DistPG do not have "
                    f"({_TABLE}: PPO/A2C-only options)")
+RUNNING_NORMALIZATION = (f"VecNormalize(training=True) is refused by LAPG/DistPG: its running statistics change the "
+                         f"losses between iterations; a VecNormalize with training=False is accepted "
+                         f"({_TABLE}: VecNormalize)")

@@ -194,6 +194,10 @@ def test_eval_friendly_error():
     eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
     _ = train_env.reset()
     original_obs = train_env.get_original_obs()
+    # sb3-lapg: the running statistics are refused (differences.RUNNING_NORMALIZATION); frozen, they are accepted
+    with pytest.raises(ValueError, match="running statistics"):
+        LAPG("MlpPolicy", train_env, n_steps=50, n_episodes=None, seed=0)
+    train_env.training = False
     model = LAPG("MlpPolicy", train_env, n_steps=50, n_episodes=None, seed=0)
 
     eval_callback = EvalCallback(
@@ -221,7 +225,7 @@ def test_eval_friendly_error():
 def test_checkpoint_additional_info(tmp_path):
     # tests if the replay buffer and the VecNormalize stats are saved with every checkpoint
     dummy_vec_env = DummyVecEnv([lambda: gym.make("CartPole-v1")])
-    env = VecNormalize(dummy_vec_env)
+    env = VecNormalize(dummy_vec_env, training=False)  # sb3-lapg: differences.RUNNING_NORMALIZATION
 
     checkpoint_dir = tmp_path / "checkpoints"
     checkpoint_callback = CheckpointCallback(

@@ -235,7 +235,7 @@ def test_image_like_input(model_class, normalize_images):
         channel_first=True,
         discrete=model_class not in {SAC, TD3},
     )
-    vec_env = VecNormalize(DummyVecEnv([lambda: env]))
+    vec_env = VecNormalize(DummyVecEnv([lambda: env]), training=False)  # sb3-lapg: differences.RUNNING_NORMALIZATION
     # Reduce the size of the features
     # deactivate normalization
     kwargs = dict(

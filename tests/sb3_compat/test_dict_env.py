@@ -296,7 +296,7 @@ def test_vec_normalize(model_class):
     for GoalEnv and VecNormalize using MultiInputPolicy.
     """
     env = DummyVecEnv([lambda: gym.wrappers.TimeLimit(DummyDictEnv(use_discrete_actions=model_class == DQN), 100)])
-    env = VecNormalize(env, norm_obs_keys=["vec"])
+    env = VecNormalize(env, norm_obs_keys=["vec"], training=False)  # sb3-lapg: differences.RUNNING_NORMALIZATION
 
     kwargs = {}
     n_steps = 128

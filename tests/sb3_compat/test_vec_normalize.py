@@ -382,14 +382,26 @@ def test_offpolicy_normalization(model_class):
     eval_env = DummyVecEnv([make_env])
     eval_env = VecNormalize(eval_env, training=False, norm_obs=True, norm_reward=False, clip_obs=10.0, clip_reward=10.0)
 
-    model = model_class("MlpPolicy", env, verbose=1, n_steps=50, policy_kwargs=dict(net_arch=[64]))
+    # sb3-lapg: running statistics are refused by the constructor, set_env and learn
+    # (differences.RUNNING_NORMALIZATION); the same env with its statistics frozen is accepted
+    with pytest.raises(ValueError, match="running statistics"):
+        model_class("MlpPolicy", env, verbose=1, n_steps=50, policy_kwargs=dict(net_arch=[64]))
+    model = model_class("MlpPolicy", eval_env, verbose=1, n_steps=50, policy_kwargs=dict(net_arch=[64]))
+    with pytest.raises(ValueError, match="running statistics"):
+        model.set_env(env)
+    env.training = False
 
     # Check that VecNormalize object is correctly updated
+    model.set_env(env)
     assert model.get_vec_normalize_env() is env
     model.set_env(eval_env)
     assert model.get_vec_normalize_env() is eval_env
     model.learn(total_timesteps=10)
     model.set_env(env)
+    env.training = True
+    with pytest.raises(ValueError, match="running statistics"):
+        model.learn(total_timesteps=150)
+    env.training = False
     model.learn(total_timesteps=150)
     # Check getter
     assert isinstance(model.get_vec_normalize_env(), VecNormalize)

@@ -20,10 +20,13 @@ experiments.update({f"{algo}-BipedalWalkerHardcore-v3": (algo, "BipedalWalkerHar
 def test_train(tmp_path, experiment):
     algo, env_id = experiments[experiment]
     if env_id == "BipedalWalkerHardcore-v3":
-        # RL Zoo's entry for it normalizes and frame-stacks; the packaged configs have no such entry
+        # RL Zoo's entry for it normalizes and frame-stacks; the packaged configs have no such entry. Frame
+        # stacking trains (RL Zoo's own VecFrameStack, as sb3-lapg train applies it); normalize is refused
+        stacked = f"-n {N_STEPS} --algo {algo} --env CartPole-v1 --log-folder {tmp_path} -params frame_stack:2"
+        _assert_eq(zoo("train", stacked), 0)
         refused("train", f"-n {N_STEPS} --algo {algo} --env CartPole-v1 --log-folder {tmp_path} "
-                "-params normalize:True frame_stack:2", "is not supported by sb3-lapg",
-                "normalize and frame_stack are refused")
+                "-params normalize:True frame_stack:2", "normalize (RL Zoo's VecNormalize with running statistics) "
+                "is refused", "normalize (running statistics) is refused")
 
     cmd = f"-n {N_STEPS} --algo {algo} --env {env_id} --log-folder {tmp_path} "
     return_code = zoo("train", cmd)

@@ -89,10 +89,6 @@ def test_get_vec_env_wrapper(vec_env_wrapper, algo):
     env = gym.make(ENV_ID)
     env = DummyVecEnv([lambda: env])
     hyperparams = {"vec_env_wrapper": vec_env_wrapper}
-    if "VecFrameStack" in str(vec_env_wrapper):
-        with pytest.raises(ConfigError, match="normalising and frame-stacking wrappers"):
-            checked(algo, hyperparams)
-        pytest.skip(f"documented refusal (verified): {DOCS}: normalize and frame_stack are refused")
     wrapper_class = get_wrapper_class(checked(algo, hyperparams), "vec_env_wrapper")
     if wrapper_class is not None:
         env = wrapper_class(env)
