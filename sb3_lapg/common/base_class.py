@@ -40,6 +40,7 @@ from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.legacy import upgrade
 from sb3_lapg.common.logging_steps import DeferredDump, check_on_policy_arguments
 from sb3_lapg.common.model_state import ModelState, rule_hyperparameter
+from sb3_lapg.common.multi_agent_cnn import MultiAgentCnnPolicy
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
 from sb3_lapg.common.normalization import RefusesRunningNormalization
@@ -78,7 +79,7 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         "MlpPolicy": ActorPolicy,
         "CnnPolicy": ActorCnnPolicy,
         "MultiInputPolicy": MultiInputActorPolicy,
-        "MultiAgentPolicy": MultiAgentPolicy,
+        "MultiAgentPolicy": MultiAgentPolicy, "MultiAgentCnnPolicy": MultiAgentCnnPolicy,
     }
     #: the communication rule's class; its hyper-parameters are attributes of the algorithm too
     rule_class: ClassVar[type[CommunicationRule]]

@@ -36,7 +36,7 @@ MAX_CHUNK_ENTRIES = 1 << 24
 def supports(policy: object, batch: LearnerBatch) -> bool:
     """Whether :func:`same_sample_gradients` applies: a joint policy, every group weighted once by every learner in
     order (the layout :class:`~sb3_lapg.common.multi_agent_rl.MultiAgentSetting` builds)."""
-    if not isinstance(policy, MultiAgentPolicy) or isinstance(batch.observations, dict):
+    if not isinstance(policy, MultiAgentPolicy) or not policy.fast_gradients or isinstance(batch.observations, dict):
         return False
     owner = np.asarray(batch.owner)
     return owner.ndim == 2 and bool((owner == np.arange(owner.shape[1])[None, :]).all())

@@ -46,6 +46,7 @@ ALLOWED: frozenset[tuple[str, str]] = frozenset(
        ("sb3_lapg.common.policies", "ActorPolicy"), ("sb3_lapg.common.policies", "ActorCnnPolicy"),
        ("sb3_lapg.common.policies", "MultiInputActorPolicy"),
        ("sb3_lapg.common.multi_agent_policy", "MultiAgentPolicy"),
+       ("sb3_lapg.common.multi_agent_cnn", "MultiAgentCnnPolicy"),
        ("stable_baselines3.common.utils", "FloatSchedule"), ("stable_baselines3.common.utils", "ConstantSchedule"),
        ("stable_baselines3.common.utils", "LinearSchedule"),
        ("stable_baselines3.common.buffers", "RolloutBuffer"), ("stable_baselines3.common.buffers", "DictRolloutBuffer"),

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -56,6 +56,10 @@ class MultiAgentPolicy(BasePolicy):
     :param optimizer_kwargs: its keyword arguments.
     :param use_sde: must be False (gSDE is not supported); accepted because SB3 passes it.
     """
+
+    #: the actors are stacked MLPs only: the MLP-specific gradient paths apply (one backward pass in
+    #: :meth:`score_gradients`, :mod:`~sb3_lapg.common.joint_gradients`); a subclass with other layers sets False
+    fast_gradients: ClassVar[bool] = True
 
     def __init__(
         self,
