@@ -184,3 +184,16 @@ def test_a_non_image_space_is_one_line(space, match) -> None:
 def test_bad_cnn_layers_are_named() -> None:
     with pytest.raises(ValueError, match=r"cnn_layers\[0\]"):
         make_model(cnn_layers=[[4, 3]])
+
+
+class MixedGrid(ImageGrid):
+    """agent_1 sees a larger image than agent_0: heterogeneous observation spaces."""
+
+    def observation_space(self, agent):
+        return self._obs if agent == "agent_0" else spaces.Box(0, 255, (1, 2 * SIZE, 2 * SIZE), dtype=np.uint8)
+
+
+def test_heterogeneous_image_spaces_are_one_line() -> None:
+    with pytest.raises(ValueError, match="Heterogeneous agents are not") as error:
+        AgentVecEnv([MixedGrid for _ in range(2)])
+    assert "\n" not in str(error.value)
