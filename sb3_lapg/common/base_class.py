@@ -40,8 +40,10 @@ from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.common.legacy import upgrade
 from sb3_lapg.common.logging_steps import DeferredDump, check_ent_coef, check_on_policy_arguments
 from sb3_lapg.common.model_state import ModelState, rule_hyperparameter
+from sb3_lapg.common.multi_agent_cnn import MultiAgentCnnPolicy
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
+from sb3_lapg.common.normalization import RefusesRunningNormalization
 from sb3_lapg.common.parallel_rl import ParallelSetting
 from sb3_lapg.common.policies import ActorCnnPolicy, ActorPolicy, MultiInputActorPolicy
 from sb3_lapg.common.rollouts import EpisodeRollouts, check_n_episodes
@@ -66,7 +68,8 @@ SelfAggregatedPG = TypeVar("SelfAggregatedPG", bound="AggregatedPolicyGradient")
 DEFAULT_N_ENVS = 5
 
 
-class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, ModelState, OnPolicyAlgorithm):
+class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, ModelState, RefusesRunningNormalization,
+                               OnPolicyAlgorithm):
     """Base class of :class:`~sb3_lapg.DistPG` and :class:`~sb3_lapg.LAPG`: an SB3 on-policy algorithm that steps
     along an aggregate of M learners' policy gradients. Subclasses choose the communication rule
     (:attr:`rule_class`, built by :meth:`make_rule`). See :class:`~sb3_lapg.LAPG` for the arguments and their paper
@@ -76,7 +79,7 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
         "MlpPolicy": ActorPolicy,
         "CnnPolicy": ActorCnnPolicy,
         "MultiInputPolicy": MultiInputActorPolicy,
-        "MultiAgentPolicy": MultiAgentPolicy,
+        "MultiAgentPolicy": MultiAgentPolicy, "MultiAgentCnnPolicy": MultiAgentCnnPolicy,
     }
     #: the communication rule's class; its hyper-parameters are attributes of the algorithm too
     rule_class: ClassVar[type[CommunicationRule]]
