@@ -66,6 +66,7 @@ _TABLES: dict[str, dict[str, Any]] = {}
 PLAIN_CLASS_NAMES: tuple[str, ...] = (
     "sb3_lapg.common.policies.ActorPolicy", "sb3_lapg.common.policies.ActorCnnPolicy",
     "sb3_lapg.common.policies.MultiInputActorPolicy", "sb3_lapg.common.multi_agent_policy.MultiAgentPolicy",
+    "sb3_lapg.common.multi_agent_cnn.MultiAgentCnnPolicy",
     "stable_baselines3.common.buffers.RolloutBuffer", "stable_baselines3.common.buffers.DictRolloutBuffer",
     "stable_baselines3.common.torch_layers.FlattenExtractor", "stable_baselines3.common.torch_layers.NatureCNN",
     "stable_baselines3.common.torch_layers.CombinedExtractor")
