@@ -11,7 +11,8 @@ Each algorithm is built with NOTHING set but the env id and the seed —
     python benchmarks/bench_defaults.py [--seeds 0 1 2] [--jobs 2] [--tasks CartPole-v1 ...] [--out results.csv]
 
 ``--algos lapg --lapg innovation:same_sample ...`` re-runs LAPG alone with some arguments set (a candidate default,
-read like ``-params``, never evaluated); the other rows are then kept from ``--out``.
+read like ``-params``, never evaluated); the other rows are then kept from ``--out``. ``--critic KEY:VALUE ...``
+sets ``critic_kwargs`` of both LAPG and DistPG (a candidate critic default, e.g. ``--critic n_epochs:3``).
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ def one_run(args: tuple[str, str, int, int, dict]) -> dict:
     warnings.filterwarnings("ignore")
     cls = {"a2c": A2C, "lapg": LAPG, "distpg": DistPG}[algo]
     start = time.perf_counter()
-    model = cls("MlpPolicy", task, seed=seed, **(lapg_kwargs if algo == "lapg" else {})).learn(BUDGETS[task])
+    kwargs = {k: v for k, v in lapg_kwargs.items() if algo == "lapg" or k == "critic_kwargs"}
+    model = cls("MlpPolicy", task, seed=seed, **(kwargs if algo != "a2c" else {})).learn(BUDGETS[task])
     seconds = time.perf_counter() - start
     eval_env = Monitor(gym.make(task))
     eval_env.reset(seed=10_000 + seed)
@@ -67,15 +69,22 @@ def main() -> None:
                         help="run only these; the rows of the others are kept from --out")
     parser.add_argument("--lapg", nargs="*", default=[], metavar="KEY:VALUE",
                         help="LAPG arguments for a candidate default, e.g. innovation:same_sample")
+    parser.add_argument("--critic", nargs="*", default=[], metavar="KEY:VALUE",
+                        help="critic_kwargs of LAPG and DistPG for a candidate default, e.g. n_epochs:3")
     args = parser.parse_args()
     from sb3_lapg.config import check_hyperparam, parse_override
 
     lapg_kwargs = dict(parse_override(item, "--lapg") for item in args.lapg)
+    if args.critic:
+        lapg_kwargs["critic_kwargs"] = dict(parse_override(item, "--critic") for item in args.critic)
     for key, value in lapg_kwargs.items():
         check_hyperparam(key, value)
     jobs = [(t, a, s, args.eval_episodes, lapg_kwargs) for s in args.seeds for t in args.tasks for a in args.algos]
     with mp.get_context("spawn").Pool(args.jobs) as pool:
-        rows = list(pool.imap_unordered(one_run, jobs))
+        rows = []
+        for row in pool.imap_unordered(one_run, jobs):  # each row as it ends, so a cut run keeps what it made
+            print(row, flush=True)
+            rows.append(row)
     if args.out and set(args.algos) != set(ALGOS):
         with open(args.out, newline="") as file:
             for r in csv.DictReader(file):

@@ -11,7 +11,9 @@ train on the same agent VecEnv, alternating, best of ``--repeats``:
 * ``cheapest``: LAPG with no baseline and the paper's rule (``innovation="stale", upload="fresh"``), the variant
   the defaults are compared with (issue 21: within 1.3x);
 * ``DistPG defaults``: DistPG with its defaults (critic baseline);
-* ``shared, defaults``: LAPG's defaults with ``share_parameters=True`` (one actor for all agents).
+* ``shared, defaults``: LAPG's defaults with ``share_parameters=True`` (one actor for all agents);
+* ``critic <k:v ...>``: with ``--critic k:v ...``, LAPG's defaults with these ``critic_kwargs`` (a candidate or the
+  previous critic default, a labelled row; repeat ``--critic`` for several rows).
 
 Printed per model: agent-steps/s of training (rollout + train), of the rollout alone (the time outside ``train()``),
 the ratio of each to A2C's, the per-agent cost relative to N = 2, and the arithmetic of one iteration
@@ -22,6 +24,7 @@ joint samples, M = N weightings): ``batched_gradients`` over ``MultiAgentSetting
 ``MultiAgentPolicy.score_gradients`` (what the algorithm runs: one backward pass, then a contraction per weighting).
 
     python benchmarks/bench_multi_agent.py [--agents 2 5 10 20] [--copies 16] [--iterations 2] [--repeats 2]
+        [--critic n_epochs:10 learning_rate:0.001]
     python benchmarks/bench_multi_agent.py --gradients [--agents ...] [--copies ...]
 """
 
@@ -39,6 +42,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from torch.func import functional_call
 
 from sb3_lapg import LAPG, DistPG
+from sb3_lapg.common.critics import resolve_critic_kwargs
 from sb3_lapg.common.estimators import batched_gradients
 from sb3_lapg.common.multi_agent_policy import MultiAgentPolicy
 from sb3_lapg.common.multi_agent_rl import MultiAgentSetting
@@ -50,9 +54,17 @@ LR = 1e-3
 CHEAPEST = dict(baseline=False, innovation="stale", upload="fresh")  # no baseline + the paper's rule
 
 
-def makers(n_agents: int, n_copies: int) -> dict[str, Callable[[], BaseAlgorithm]]:
+def critic_label(critic: dict[str, Any]) -> str:
+    return "critic " + " ".join(f"{k}:{v}" for k, v in critic.items())
+
+
+def makers(n_agents: int, n_copies: int, critics: tuple[dict[str, Any], ...] = ()
+           ) -> dict[str, Callable[[], BaseAlgorithm]]:
     def env() -> Any:
         return cooperative_navigation_v0.agent_vec_env(n_copies=n_copies, N=n_agents, max_cycles=HORIZON)
+
+    def with_critic(critic: dict[str, Any]) -> Callable[[], BaseAlgorithm]:
+        return lambda: LAPG("MultiAgentPolicy", env(), policy_kwargs=NET, critic_kwargs=critic, **common)
 
     common = dict(n_steps=N_STEPS, learning_rate=LR, seed=0)
     return {
@@ -62,6 +74,7 @@ def makers(n_agents: int, n_copies: int) -> dict[str, Callable[[], BaseAlgorithm
         "DistPG defaults": lambda: DistPG("MultiAgentPolicy", env(), policy_kwargs=NET, **common),
         "shared, defaults": lambda: LAPG("MultiAgentPolicy", env(), policy_kwargs=dict(share_parameters=True, **NET),
                                          **common),
+        **{critic_label(c): with_critic(c) for c in critics},
     }
 
 
@@ -71,7 +84,7 @@ def mlp_macs(widths: list[int]) -> int:
 
 
 def iteration_flops(name: str, n_agents: int, n_copies: int, obs_dim: int, n_actions: int = 5,
-                    critic_epochs: int = 10, distinct_anchors: int = 1) -> float:
+                    critic: dict[str, Any] | None = None, distinct_anchors: int = 1) -> float:
     """FLOPs (2 x multiply-adds) of one iteration's network arithmetic, n_steps × copies joint samples B.
 
     A2C: actor and critic forward in the rollout, forward + backward (3x a forward) in the update, over B·N rows.
@@ -79,20 +92,22 @@ def iteration_flops(name: str, n_agents: int, n_copies: int, obs_dim: int, n_act
     over B·N rows plus the contraction of M = N weightings, each over all N blocks (2·N·B·N·p, the N² of eq. (3));
     the same-sample gradient: a forward at θ^k, a forward and backward per distinct anchor (one here: in these runs
     the learners upload together) and the same contraction; the
-    critics: a forward for the baseline and ``critic_epochs`` forward + backward passes over B·N rows.
+    critics: a forward for the baseline and ``n_epochs`` forward + backward passes over B·N rows (``critic``: the
+    row's ``critic_kwargs``, completed with the package's defaults).
     """
+    resolved = resolve_critic_kwargs(critic)
     rows = N_STEPS * n_copies * n_agents
     actor = mlp_macs([obs_dim, 64, 64, n_actions])
     if name == "A2C shared":
-        critic = mlp_macs([obs_dim, 64, 64, 1])
-        return 2.0 * rows * (actor + critic) * (1 + 3)
+        a2c_critic = mlp_macs([obs_dim, 64, 64, 1])
+        return 2.0 * rows * (actor + a2c_critic) * (1 + 3)
     flops = 2.0 * rows * actor  # the rollout
     contraction = 2.0 * rows * actor * n_agents  # M = N weightings of B·N rows
     flops += 2.0 * rows * actor * 3 + contraction  # fresh gradients
     if name != "cheapest":
-        critic = mlp_macs([obs_dim + 3, 64, 64, 1])
-        flops += 2.0 * rows * critic * (1 + 3 * critic_epochs)
-    if name in ("LAPG defaults", "shared, defaults"):
+        critic_macs = mlp_macs([obs_dim + 3, *resolved["net_arch"], 1])
+        flops += 2.0 * rows * critic_macs * (1 + 3 * resolved["n_epochs"])
+    if name in ("LAPG defaults", "shared, defaults") or name.startswith("critic "):
         # a forward at θ^k (the ratios' denominators), a forward and backward per distinct anchor
         flops += 2.0 * rows * actor * (1 + 3 * distinct_anchors) + contraction
     return flops
@@ -188,7 +203,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2, help="best of this many alternating rounds")
     parser.add_argument("--gradients", action="store_true", help="time the gradient step alone")
     parser.add_argument("--models", nargs="+", default=None, help="a subset of the models (A2C shared is kept)")
+    parser.add_argument("--critic", nargs="+", action="append", default=[], metavar="KEY:VALUE",
+                        help="a labelled row of LAPG's defaults with these critic_kwargs (repeatable)")
     args = parser.parse_args()
+    from sb3_lapg.config import parse_override
+
+    critics = tuple(dict(parse_override(item, "--critic") for item in items) for items in args.critic)
     th.set_num_threads(1)
     if args.gradients:
         gradients(args)
@@ -199,13 +219,14 @@ def main() -> None:
     for _ in range(args.repeats):
         rate = max(rate, gemm_rate())
         for n_agents, n_copies in configs:
-            for name, make in makers(n_agents, n_copies).items():
+            for name, make in makers(n_agents, n_copies, critics).items():
                 if args.models and name != "A2C shared" and name not in args.models:
                     continue
                 train_sps, rollout_sps = measure(make, args.iterations)
                 old = best.get((n_agents, n_copies, name), (0.0, 0.0))
                 best[(n_agents, n_copies, name)] = (max(old[0], train_sps), max(old[1], rollout_sps))
-    names = [n for n in makers(2, 1) if n == "A2C shared" or not args.models or n in args.models]
+    names = [n for n in makers(2, 1, critics) if n == "A2C shared" or not args.models or n in args.models]
+    critic_of = {critic_label(c): c for c in critics}
     print(f"Cooperative Navigation, max_cycles={HORIZON}, n_steps={N_STEPS}, 64-64 nets, lr {LR}, 1 torch thread, "
           f"{args.iterations} iterations per measurement, best of {args.repeats}; GFLOP: one iteration's network "
           f"arithmetic (iteration_flops); floor: GFLOP / {rate / 1e9:.1f} GFLOP/s, one thread's best matrix-product "
@@ -220,7 +241,7 @@ def main() -> None:
             train_sps, rollout_sps = best[(n_agents, n_copies, name)]
             first = best.get((min(args.agents), n_copies, name))
             flat = f"{first[0] / train_sps:>17.2f}x" if first else f"{'':>18}"
-            flops = iteration_flops(name, n_agents, n_copies, obs_dim)
+            flops = iteration_flops(name, n_agents, n_copies, obs_dim, critic=critic_of.get(name))
             seconds = N_STEPS * n_copies * n_agents / train_sps
             print(f"{n_copies:>6} {n_agents:>3} {name:<17} {train_sps:>12.0f} {train_sps / ref_train:>6.2f}x "
                   f"{rollout_sps:>14.0f} {rollout_sps / ref_rollout:>6.2f}x {flat} {flops / 1e9:>9.2f} "

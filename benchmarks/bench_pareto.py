@@ -88,10 +88,12 @@ CARTPOLE_SCALES = (1.0, 0.5, 0.2, 0.1, 0.05)
 CARTPOLE_STEPS = 60_000
 
 
-def one_run(args: tuple[str, str, int]) -> dict:
-    name, rule, seed = args
+def one_run(args: tuple[str, str, int, dict]) -> dict:
+    name, rule, seed, critic = args
     setup, _, variant = name.partition("@")
     overrides = dict(RULES[rule])
+    if critic:  # a candidate critic default (--critic)
+        overrides["critic_kwargs"] = dict(critic)
     if variant == "loo":
         overrides["baseline"] = "leave_one_out"
     import torch as th
@@ -280,7 +282,15 @@ def main() -> None:
     parser.add_argument("--goals", action="store_true", help="also print issue 24's goals table and draw the return "
                         "vs uploads / bytes / wall-clock figure (rows with curves: the rules of CODEC_RULES)")
     parser.add_argument("--skip-done", action="store_true", help="run only the jobs that <out>/pareto.csv lacks")
+    parser.add_argument("--critic", nargs="*", default=[], metavar="KEY:VALUE",
+                        help="critic_kwargs of every run, for a candidate critic default, e.g. n_epochs:3 (use "
+                        "another --out)")
     args = parser.parse_args()
+    from sb3_lapg.config import check_hyperparam, parse_override
+
+    critic = dict(parse_override(item, "--critic") for item in args.critic)
+    if critic:
+        check_hyperparam("critic_kwargs", critic)
     rules, setups = args.rules or list(RULES), args.setups or DEFAULT_SETUPS
     jobs = [(s, r, seed) for seed in args.seeds for s in setups for r in rules]
     if args.report_only:
@@ -302,7 +312,7 @@ def main() -> None:
     rows = list(kept)
     if jobs:
         with mp.get_context("spawn").Pool(args.jobs) as pool:
-            for row in pool.imap_unordered(one_run, jobs):
+            for row in pool.imap_unordered(one_run, [(*job, critic) for job in jobs]):
                 rows.append(row)
                 _write_rows(previous, rows)  # after every run: an interrupted sweep keeps what it ran
     if rows:

@@ -10,13 +10,17 @@ on the same agent VecEnv. Each algorithm is trained for the same number of steps
 ``--repeats``; a step is one sub-env step (an agent-step in part 2). ``--memory``: the peak resident set size of a
 fresh process that builds and trains each model for a few iterations with M = 64 CartPole learners.
 
-    python benchmarks/bench_throughput.py [--quick] [--skip-multi-agent] [--memory]
+    python benchmarks/bench_throughput.py [--quick] [--skip-multi-agent] [--memory] [--critic n_epochs:10 ...]
+
+``--critic KEY:VALUE ...`` (repeatable) adds a labelled CartPole row of LAPG's defaults with these ``critic_kwargs``
+(e.g. the critic fit before issue 21, ``--critic n_epochs:10 learning_rate:0.001``).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 import torch as th
 from stable_baselines3 import A2C
@@ -43,7 +47,12 @@ def main() -> None:
     parser.add_argument("--memory", action="store_true", help="only the peak RSS at M = 64 learners")
     parser.add_argument("--torch-threads", type=int, default=1,
                         help="torch intra-op threads (default 1: small MLPs run fastest, and steadiest, on one)")
+    parser.add_argument("--critic", nargs="+", action="append", default=[], metavar="KEY:VALUE",
+                        help="a labelled row of LAPG's defaults with these critic_kwargs (repeatable)")
     args = parser.parse_args()
+    from sb3_lapg.config import parse_override
+
+    critics = [dict(parse_override(item, "--critic") for item in items) for items in args.critic]
     th.set_num_threads(args.torch_threads)
     if args.memory:
         memory()
@@ -63,6 +72,12 @@ def main() -> None:
         "LAPG sigma2=batch, no baseline, paper's rule": lambda: LAPG("MlpPolicy", env(), sigma2="batch", **common,
                                                                      **CHEAPEST),
     }
+
+    def with_critic(critic: dict) -> Callable[[], LAPG]:
+        return lambda: LAPG("MlpPolicy", env(), critic_kwargs=critic, **common)
+
+    for critic in critics:
+        makers["LAPG defaults, critic " + " ".join(f"{k}:{v}" for k, v in critic.items())] = with_critic(critic)
     best = {name: 0.0 for name in makers}
     for _ in range(1 if args.quick else args.repeats):
         for name, make in makers.items():
