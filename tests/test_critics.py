@@ -237,7 +237,9 @@ def test_critic_parametrisation_time_left_and_loss_feature() -> None:
     model = DistPG("MlpPolicy", env, n_steps=40, gamma=0.95, seed=0, baseline="critic",
                    critic_kwargs=dict(net_arch=[]))
     critics = model.critics
-    assert model.critic_kwargs == dict(net_arch=[], time_left=True, loss_feature=True)
+    # the defaults' options and fit (issue 21: 3 full-batch Adam steps at 3e-3), recorded with the model
+    assert model.critic_kwargs == dict(net_arch=[], time_left=True, loss_feature=True, learning_rate=3e-3, n_epochs=3)
+    assert model.critics.n_epochs == 3 and model.critics.optimizer.param_groups[0]["lr"] == 3e-3
     assert critics.horizon == 500 and critics.gamma == 0.95
     assert critics.net.in_features == 4 + 1 + 2  # observation, τ / T, ℓ_{τ−1} / scale, 1{τ > 0}
     obs = th.as_tensor(np.random.default_rng(1).normal(size=(3, 2, 4)), dtype=th.float32)
@@ -258,6 +260,8 @@ def test_critic_parametrisation_time_left_and_loss_feature() -> None:
     model.critic_kwargs = dict(net_arch=[])  # as a model saved before the options existed is loaded
     model._setup_model()
     assert not model.critics.time_left and not model.critics.loss_feature
+    # and it goes on with the fit of then (before issue 21: 10 full-batch Adam steps at 1e-3), not today's default
+    assert model.critics.n_epochs == 10 and model.critics.optimizer.param_groups[0]["lr"] == 1e-3
     assert model.critics.net.in_features == 4 + 1
 
 
