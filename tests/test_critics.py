@@ -265,3 +265,30 @@ def test_critic_parametrisation_time_left_and_loss_feature() -> None:
     assert model.critics.net.in_features == 4 + 1
 
 
+
+
+def test_a_torchrun_run_of_the_old_critic_fit_resumes_only_with_that_fit(tmp_path) -> None:
+    """A torchrun checkpoint of a release before issue 21 (its fingerprint names no ``critic_fit``) was fitted with
+    10 full-batch steps at 1e-3: it resumes when those are given, and is refused under today's default (3 at 3e-3)
+    rather than continued with another fit."""
+    import ast
+
+    from sb3_lapg.torchrun import build_config
+    from sb3_lapg.torchrun.config import ConfigError
+    from sb3_lapg.torchrun.controller import _check_same_run
+
+    def fingerprint(hp: list[str]) -> dict[str, str]:
+        return build_config(algo="lapg", env_id="CartPole-v1", n_learners=2, n_timesteps=256, seed=3,
+                            conf_file=None, config_name=None, hp=hp, logdir=str(tmp_path)).fingerprint()
+
+    today = fingerprint(["n_steps=64"])
+    assert ast.literal_eval(today["critic_fit"]) == {"learning_rate": 3e-3, "n_epochs": 3}
+    old = {k: v for k, v in today.items() if k != "critic_fit"}  # what an earlier release saved
+    with pytest.raises(ConfigError, match="critic_fit"):
+        _check_same_run(old, today, "checkpoint.zip")
+    pinned = fingerprint(["n_steps=64", "critic_kwargs={n_epochs: 10, learning_rate: 0.001}"])
+    assert pinned["hyperparams"] == today["hyperparams"]  # the fit is compared apart from the other options
+    _check_same_run(old, pinned, "checkpoint.zip")
+    _check_same_run(today, today, "checkpoint.zip")
+    paper = fingerprint(["n_steps=64", "baseline=false"])  # no critic: no fit to compare
+    _check_same_run({k: v for k, v in paper.items() if k != "critic_fit"}, paper, "checkpoint.zip")
