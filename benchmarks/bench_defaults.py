@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import csv
 import multiprocessing as mp
+import os
 import time
 import warnings
 
@@ -85,10 +86,10 @@ def main() -> None:
         for row in pool.imap_unordered(one_run, jobs):  # each row as it ends, so a cut run keeps what it made
             print(row, flush=True)
             rows.append(row)
-    if args.out and set(args.algos) != set(ALGOS):
+    if args.out and os.path.exists(args.out):  # every row not re-run now is kept (other algos, tasks or seeds)
         with open(args.out, newline="") as file:
             for r in csv.DictReader(file):
-                if r["algo"] not in args.algos and r["task"] in args.tasks:
+                if not (r["algo"] in args.algos and r["task"] in args.tasks and int(r["seed"]) in args.seeds):
                     rows.append({**r, "seed": int(r["seed"]), "eval": float(r["eval"]),
                                  "seconds": float(r["seconds"]),
                                  "upload_fraction": float(r["upload_fraction"]) if r["upload_fraction"] else ""})
@@ -102,7 +103,7 @@ def main() -> None:
           "| s per run A2C / LAPG / DistPG |")
     print("|---|---:|---:|---:|---:|---:|---:|---|---:|---:|")
     for task in args.tasks:
-        by = {a: [r for r in rows if r["task"] == task and r["algo"] == a] for a in ALGOS}
+        by = {a: [r for r in rows if r["task"] == task and r["algo"] == a and r["seed"] in args.seeds] for a in ALGOS}
         score = {a: np.array([r["eval"] for r in by[a]]) for a in ALGOS}
         low, high = SCORE_RANGES[task]
         tenth = 0.1 * (high - low)

@@ -237,9 +237,7 @@ def test_critic_parametrisation_time_left_and_loss_feature() -> None:
     model = DistPG("MlpPolicy", env, n_steps=40, gamma=0.95, seed=0, baseline="critic",
                    critic_kwargs=dict(net_arch=[]))
     critics = model.critics
-    # the defaults' options and fit (issue 21: 3 full-batch Adam steps at 3e-3), recorded with the model
-    assert model.critic_kwargs == dict(net_arch=[], time_left=True, loss_feature=True, learning_rate=3e-3, n_epochs=3)
-    assert model.critics.n_epochs == 3 and model.critics.optimizer.param_groups[0]["lr"] == 3e-3
+    assert model.critic_kwargs == dict(net_arch=[], time_left=True, loss_feature=True)
     assert critics.horizon == 500 and critics.gamma == 0.95
     assert critics.net.in_features == 4 + 1 + 2  # observation, τ / T, ℓ_{τ−1} / scale, 1{τ > 0}
     obs = th.as_tensor(np.random.default_rng(1).normal(size=(3, 2, 4)), dtype=th.float32)
@@ -260,35 +258,6 @@ def test_critic_parametrisation_time_left_and_loss_feature() -> None:
     model.critic_kwargs = dict(net_arch=[])  # as a model saved before the options existed is loaded
     model._setup_model()
     assert not model.critics.time_left and not model.critics.loss_feature
-    # and it goes on with the fit of then (before issue 21: 10 full-batch Adam steps at 1e-3), not today's default
-    assert model.critics.n_epochs == 10 and model.critics.optimizer.param_groups[0]["lr"] == 1e-3
     assert model.critics.net.in_features == 4 + 1
 
 
-
-
-def test_a_torchrun_run_of_the_old_critic_fit_resumes_only_with_that_fit(tmp_path) -> None:
-    """A torchrun checkpoint of a release before issue 21 (its fingerprint names no ``critic_fit``) was fitted with
-    10 full-batch steps at 1e-3: it resumes when those are given, and is refused under today's default (3 at 3e-3)
-    rather than continued with another fit."""
-    import ast
-
-    from sb3_lapg.torchrun import build_config
-    from sb3_lapg.torchrun.config import ConfigError
-    from sb3_lapg.torchrun.controller import _check_same_run
-
-    def fingerprint(hp: list[str]) -> dict[str, str]:
-        return build_config(algo="lapg", env_id="CartPole-v1", n_learners=2, n_timesteps=256, seed=3,
-                            conf_file=None, config_name=None, hp=hp, logdir=str(tmp_path)).fingerprint()
-
-    today = fingerprint(["n_steps=64"])
-    assert ast.literal_eval(today["critic_fit"]) == {"learning_rate": 3e-3, "n_epochs": 3}
-    old = {k: v for k, v in today.items() if k != "critic_fit"}  # what an earlier release saved
-    with pytest.raises(ConfigError, match="critic_fit"):
-        _check_same_run(old, today, "checkpoint.zip")
-    pinned = fingerprint(["n_steps=64", "critic_kwargs={n_epochs: 10, learning_rate: 0.001}"])
-    assert pinned["hyperparams"] == today["hyperparams"]  # the fit is compared apart from the other options
-    _check_same_run(old, pinned, "checkpoint.zip")
-    _check_same_run(today, today, "checkpoint.zip")
-    paper = fingerprint(["n_steps=64", "baseline=false"])  # no critic: no fit to compare
-    _check_same_run({k: v for k, v in paper.items() if k != "critic_fit"}, paper, "checkpoint.zip")

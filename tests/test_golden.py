@@ -64,12 +64,11 @@ def test_an_old_model_file_loads_and_continues_as_recorded(name: str, algo: str,
 CHECKPOINTS = dict(np.load(os.path.join(golden.HERE, "checkpoint_traces.npz")))
 #: the variants of tests/golden/make_old_checkpoints.py
 #: (``n_episodes=null``: the fixed n_steps sampling of that release, the default before "auto"; a checkpoint of a
-#: release before it is resumed with its own sampling only when asked for, see test_distributed; likewise its critic's
-#: fit, golden.CRITIC_FIT_HP, the default before issue 21)
-CHECKPOINT_RUNS = {"ckpt-lapg-default": ("lapg", ["n_steps=64", "n_episodes=null", golden.CRITIC_FIT_HP]),
+#: release before it is resumed with its own sampling only when asked for, see test_distributed)
+CHECKPOINT_RUNS = {"ckpt-lapg-default": ("lapg", ["n_steps=64", "n_episodes=null"]),
                    "ckpt-lapg-paper": ("lapg", ["n_steps=64", "innovation=stale", "upload=fresh", "baseline=false",
                                                 "xi=1", "n_episodes=null"]),
-                   "ckpt-distpg": ("distpg", ["n_steps=64", "n_episodes=null", golden.CRITIC_FIT_HP])}
+                   "ckpt-distpg": ("distpg", ["n_steps=64", "n_episodes=null"])}
 
 
 @pytest.mark.parametrize("name", sorted(CHECKPOINT_RUNS))

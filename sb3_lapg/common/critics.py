@@ -22,15 +22,8 @@ from sb3_lapg.common.stacked import StackedMLP
 from sb3_lapg.limits import MAX_N_STEPS
 from sb3_lapg.validation import check_int, check_real, short
 
-CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 3e-3, "n_epochs": 3, "time_feature": True,
+CRITIC_DEFAULTS: dict[str, Any] = {"net_arch": [64, 64], "learning_rate": 1e-3, "n_epochs": 10, "time_feature": True,
                                    "time_left": True, "loss_feature": True, "leave_one_out": True}
-#: the fit before issue 21 made it cheaper (10 full-batch Adam steps at 1e-3, where 3 at 3e-3 learn within noise of
-#: it at a third of the cost: docs/benchmarks.md): what a model file or a torchrun checkpoint that does not name
-#: them was fitted with
-FIT_BEFORE_ISSUE_21: dict[str, Any] = {"learning_rate": 1e-3, "n_epochs": 10}
-#: the options a model records in its ``critic_kwargs`` at its first set-up (saved with it), so that a later default
-#: cannot change how a loaded critic is parametrised or fitted
-RECORDED_OPTIONS = ("time_left", "loss_feature", "learning_rate", "n_epochs")
 #: weight of the newest batch in the running scale of the targets
 SCALE_MOMENTUM = 0.1
 

@@ -11,7 +11,7 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_lapg.common.critics import FIT_BEFORE_ISSUE_21, RECORDED_OPTIONS, LocalCritics, resolve_critic_kwargs
+from sb3_lapg.common.critics import LocalCritics, resolve_critic_kwargs
 from sb3_lapg.common.horizon import episode_horizon
 from sb3_lapg.common.legacy import FILE_VERSION
 from sb3_lapg.common.model_file import check_loaded_model, file_label, read_safely
@@ -87,12 +87,9 @@ class ModelState:
         resolved = resolve_critic_kwargs(self.critic_kwargs)
         if getattr(self, "critic_horizon", None) is None:  # fixed at the first set-up, saved with the model
             self.critic_horizon = resolved.pop("horizon", None) or episode_horizon(self.env, self.n_steps)
-            # saved with the model, so that a later default cannot change a loaded critic's parametrisation or fit
-            self.critic_kwargs = {**(self.critic_kwargs or {}), **{k: resolved[k] for k in RECORDED_OPTIONS}}
-        elif any(k not in (self.critic_kwargs or {}) for k in FIT_BEFORE_ISSUE_21):
-            # a file saved before the fit was recorded: its critic goes on as it was fitted then
-            self.critic_kwargs = {**FIT_BEFORE_ISSUE_21, **(self.critic_kwargs or {})}
-            resolved = resolve_critic_kwargs(self.critic_kwargs)
+            # saved with the model, so that a later default cannot change a loaded critic's parametrisation
+            self.critic_kwargs = {**(self.critic_kwargs or {}),
+                                  **{k: resolved[k] for k in ("time_left", "loss_feature")}}
         resolved["horizon"] = self.critic_horizon
         self.critics = LocalCritics(self.n_learners, self.observation_space, gamma=self.gamma,
                                     **resolved).to(self.device)

@@ -58,8 +58,7 @@ class LAPG(AggregatedPolicyGradient):
         ``True``/``"leave_one_out"`` (the mean loss-to-go of the learner's other episodes at the same step) or
         ``False``/``"none"`` (the paper's estimator)
     :param critic_kwargs: with ``baseline="critic"``: ``net_arch`` (default ``[64, 64]``), ``learning_rate``
-        (Adam, default 3e-3), ``n_epochs`` (full-batch steps per iteration, default 3; before issue 21 10 at 1e-3,
-        what a model file that does not record them goes on with), ``activation_fn``,
+        (Adam, default 1e-3), ``n_epochs`` (full-batch steps per iteration, default 10), ``activation_fn``,
         ``time_feature`` (default ``True``: τ / horizon is an input), ``time_left`` (default ``True``: V_m is the
         discounted number of steps left times the network's output), ``loss_feature`` (default ``True``: the loss
         received on the step into s_τ is an input), ``leave_one_out`` (default ``True``: then the leave-one-out

@@ -17,8 +17,6 @@ import gymnasium as gym
 
 from sb3_lapg import config as core_config
 from sb3_lapg.common.base_class import AggregatedPolicyGradient
-from sb3_lapg.common.critics import CRITIC_DEFAULTS, FIT_BEFORE_ISSUE_21
-from sb3_lapg.common.env_info import baseline_kind
 from sb3_lapg.validation import short
 
 ALGOS: dict[str, type[AggregatedPolicyGradient]] = core_config.ALGOS
@@ -100,28 +98,11 @@ class RunConfig(core_config.AlgoHyperparams):
         # the sampling apart: runs of releases before the whole-episode default (no such key) sampled n_steps
         hyperparams = dict(data["hyperparams"])
         data["n_episodes"] = hyperparams.pop("n_episodes", "auto")
-        # the critic's fit apart, as it resolves: runs of releases before issue 21 (no such key) fitted the old way
-        data["critic_fit"] = critic_fit(hyperparams, CRITIC_DEFAULTS)
         data["hyperparams"] = hyperparams
-        out = {key: repr(data[key]) for key in (*keys, "n_episodes", "critic_fit")}
+        out = {key: repr(data[key]) for key in (*keys, "n_episodes")}
         # a function's repr holds its address; its dotted name is stable across processes and restarts
         out["env_wrappers"] = repr([(f"{fn.__module__}.{fn.__qualname__}", kwargs) for fn, kwargs in self.env_wrappers])
         return out
-
-
-def critic_fit(hyperparams: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any] | None:
-    """A run's critic fit options (``n_epochs``, ``learning_rate``) as they resolve with ``defaults``, taken out of
-    ``hyperparams["critic_kwargs"]`` (in place; the key goes when nothing else is left in it); ``None`` without the
-    critic baseline (the default of both algorithms)."""
-    if baseline_kind(hyperparams.get("baseline", "critic")) != "critic":
-        return None
-    given = dict(hyperparams.get("critic_kwargs") or {})
-    fit = {key: given.pop(key, defaults[key]) for key in FIT_BEFORE_ISSUE_21}
-    if given:
-        hyperparams["critic_kwargs"] = given
-    else:
-        hyperparams.pop("critic_kwargs", None)
-    return fit
 
 
 # ------------------------------------------------------------------------------------------------ parsing

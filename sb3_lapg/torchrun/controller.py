@@ -11,11 +11,10 @@ import numpy as np
 import torch as th
 
 from sb3_lapg.common.base_class import AggregatedPolicyGradient, Uploads
-from sb3_lapg.common.critics import FIT_BEFORE_ISSUE_21
 from sb3_lapg.common.ledger import CommunicationLedger
 from sb3_lapg.fileio import atomic_save
 from sb3_lapg.limits import MAX_UPLOAD_NORM_RATIO
-from sb3_lapg.torchrun.config import ConfigError, RunConfig, critic_fit
+from sb3_lapg.torchrun.config import ConfigError, RunConfig
 from sb3_lapg.torchrun.factory import SpacesVecEnv, build_model, probe_spaces
 from sb3_lapg.torchrun.protocol import FLAG_CHECKPOINT, FLAG_FORCE_UPLOAD, FLAG_STOP, Header, MessageError, Report
 
@@ -231,26 +230,11 @@ def _same_value(saved: str | None, current: str) -> bool:
 def _check_same_run(saved: dict[str, str] | None, current: dict[str, str], path: str) -> None:
     if saved is None:
         raise ConfigError(f"--resume: {path!r} was not written by sb3_lapg.torchrun (no run fingerprint)")
-    saved = _with_critic_fit(_with_sampling(saved))
+    saved = _with_sampling(saved)
     for key, value in current.items():
         if not _same_value(saved.get(key), value):
             raise ConfigError(f"--resume: {key}={value} differs from the checkpoint's {key}={saved.get(key)}; "
                               "a resumed run needs the same algorithm, env, learners, seed and hyper-parameters")
-
-
-def _with_critic_fit(saved: dict[str, str]) -> dict[str, str]:
-    """A fingerprint of a release before issue 21's critic fit default, in today's form: its critic's fit options
-    (those of that release, unless its hyper-parameters named them) apart from the other hyper-parameters."""
-    if "critic_fit" in saved:
-        return saved
-    try:  # the repr of a dict of plain values (what the config parser makes); literal_eval never runs code
-        hyperparams = ast.literal_eval(saved.get("hyperparams", "{}"))
-    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
-        return saved  # then no fit compares equal: the resume is refused
-    if not isinstance(hyperparams, dict):
-        return saved
-    fit = critic_fit(hyperparams, FIT_BEFORE_ISSUE_21)
-    return {**saved, "critic_fit": repr(fit), "hyperparams": repr(hyperparams)}
 
 
 def _with_sampling(saved: dict[str, str]) -> dict[str, str]:

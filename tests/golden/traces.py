@@ -43,9 +43,6 @@ RULES: list[tuple[str, str, dict[str, Any]]] = [
     ("distpg-none", "distpg", {"baseline": False}),
 ]
 SETTINGS = ("parallel", "multi_agent")
-#: the critic's fit these traces were recorded with, the default before issue 21 (10 full-batch Adam steps at 1e-3)
-CRITIC_FIT = {"n_epochs": 10, "learning_rate": 1e-3}
-CRITIC_FIT_HP = "critic_kwargs={n_epochs: 10, learning_rate: 0.001}"
 
 
 def make_env(setting: str) -> Any:
@@ -66,9 +63,8 @@ def make_model(algo: str, setting: str, kwargs: dict[str, Any]) -> Any:
     policy = "MlpPolicy" if setting == "parallel" else "MultiAgentPolicy"
     n_steps = 100 if setting == "parallel" else 20
     # n_episodes=None: the fixed n_steps sampling these traces were recorded with (the default before "auto")
-    critic = {"critic_kwargs": dict(CRITIC_FIT)} if kwargs.get("baseline", "critic") == "critic" else {}
     return cls(policy, make_env(setting), n_steps=n_steps, seed=0, policy_kwargs=dict(net_arch=[16, 16]),
-               **{"n_episodes": None, **critic, **kwargs})
+               **{"n_episodes": None, **kwargs})
 
 
 def _run_trace(model: Any) -> dict[str, np.ndarray]:
@@ -90,15 +86,13 @@ def train_trace(algo: str, setting: str, kwargs: dict[str, Any]) -> dict[str, np
 
 
 #: the torchrun simulation's variants: (name, algorithm, --hp items)
-#: (``n_episodes=null``: the fixed n_steps sampling they were recorded with, the default before "auto"; the critic's
-#: fit of then, :data:`CRITIC_FIT_HP`)
+#: (``n_episodes=null``: the fixed n_steps sampling they were recorded with, the default before "auto")
 SIMULATIONS: list[tuple[str, str, list[str]]] = [
-    ("sim-lapg-default", "lapg", ["n_steps=64", "n_episodes=null", CRITIC_FIT_HP]),
+    ("sim-lapg-default", "lapg", ["n_steps=64", "n_episodes=null"]),
     ("sim-lapg-paper", "lapg", ["n_steps=64", "innovation=stale", "upload=fresh", "baseline=false", "xi=1",
                                 "n_episodes=null"]),
-    ("sim-lapg-same-sample-fresh", "lapg", ["n_steps=64", "upload=fresh", "xi=0.1", "is_clip=5", "n_episodes=null",
-                                            CRITIC_FIT_HP]),
-    ("sim-distpg", "distpg", ["n_steps=64", "n_episodes=null", CRITIC_FIT_HP]),
+    ("sim-lapg-same-sample-fresh", "lapg", ["n_steps=64", "upload=fresh", "xi=0.1", "is_clip=5", "n_episodes=null"]),
+    ("sim-distpg", "distpg", ["n_steps=64", "n_episodes=null"]),
 ]
 
 
