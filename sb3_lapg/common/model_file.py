@@ -248,7 +248,7 @@ def _pickle_names(item: dict[str, Any]) -> str:
 def _rebuild_plain(item: Any, key: str, name: str) -> Any:
     try:
         return decode(item, f"data[{key!r}]")
-    except PlainDataError as error:
+    except (PlainDataError, OverflowError, TypeError, MemoryError) as error:  # the last ones: a safety net
         raise ValueError(f"{name}: {' '.join(str(error).split())[:400]}; the file is corrupt") from None
 
 
@@ -307,7 +307,9 @@ def _expected_types() -> dict[str, tuple[Any, str]]:
             "layout": (instance(LearnerLayout), "a learner layout"),
             "lr_schedule": (instance(FloatSchedule, ConstantSchedule, LinearSchedule), "a schedule"),
             "learning_rate": (instance(FloatSchedule, ConstantSchedule, LinearSchedule), "a schedule"),
-            "ep_info_buffer": (instance(deque), "a deque"), "ep_success_buffer": (instance(deque), "a deque"),
+            "ep_info_buffer": (lambda obj: isinstance(obj, deque) and all(isinstance(e, dict) for e in obj),
+                               "a deque of episode records"),
+            "ep_success_buffer": (instance(deque), "a deque"),
             "_last_obs": (instance(np.ndarray, dict), "an array"),
             "_last_episode_starts": (instance(np.ndarray), "an array")}
 

@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from sb3_lapg.limits import MAX_HISTORY, MAX_LEARNERS
+
 #: the key that marks an encoded value (SB3's own entries use ``":serialized:"``; a plain JSON value never has it)
 MARK = ":plain:"
 #: the deepest nesting :func:`decode` follows (the package's own files nest about 6 deep)
@@ -300,8 +302,8 @@ def _decode_tuple(f: _Fields) -> tuple[Any, ...]:
 
 def _decode_deque(f: _Fields) -> deque:
     maxlen = f.raw("maxlen", (int, type(None)), "None or an integer >= 0")
-    if maxlen is not None and maxlen < 0:
-        raise f.fail(f"{maxlen} is not None or an integer >= 0", "maxlen")
+    if maxlen is not None and not 0 <= maxlen <= MAX_HISTORY:  # SB3's stats_window_size, bounded as on the CLI
+        raise f.fail(f"{maxlen} is not None or an integer in [0, {MAX_HISTORY}]", "maxlen")
     f.raw("items", list, "a list")
     return deque(f.decoded("items"), maxlen=maxlen)
 
@@ -402,8 +404,6 @@ def _decode_rule(f: _Fields) -> Any:
     if cls is None:
         raise f.fail(f"{_short(kind)} is not a rule kind of this package (known: {sorted(_rules())}); a rule "
                      "class of your own needs trusted=True", "kind")
-    from sb3_lapg.limits import MAX_LEARNERS
-
     n_learners = f.raw("n_learners", int, "an integer")
     if not 1 <= n_learners <= MAX_LEARNERS:  # before the constructor allocates (M,) and (D·M,) arrays
         raise f.fail(f"{n_learners} is not in [1, {MAX_LEARNERS}]", "n_learners")
@@ -436,12 +436,16 @@ def _is_real(x: Any) -> bool:
     return _is_int(x) or isinstance(x, (float, np.floating))
 
 
+def _count(x: Any) -> bool:
+    return _is_int(x) and x >= 0
+
+
 def _list_of(check: Any) -> Any:
     return lambda x: isinstance(x, list) and all(check(v) for v in x)
 
 
-def _array(kind: str) -> Any:
-    return lambda x: isinstance(x, np.ndarray) and x.dtype.kind == kind
+def _array(kind: str, counts: bool = False) -> Any:
+    return lambda x: isinstance(x, np.ndarray) and x.dtype.kind == kind and (not counts or bool((x >= 0).all()))
 
 
 def _refusal(x: Any) -> bool:  # a refused upload of the ledger: (iteration, learner, norm, median)
@@ -455,11 +459,13 @@ def _objects() -> dict[str, tuple[type, dict[str, Any], frozenset[str]]]:
         from sb3_lapg.common.layout import LearnerLayout
         from sb3_lapg.common.ledger import CommunicationLedger
 
-        ledger = {"n_learners": _is_int, "n_params": _is_int, "_uploads": _list_of(_array("b")),
-                  "timesteps": _list_of(_is_int), "mean_returns": _list_of(_is_real), "_per_learner": _array("i"),
-                  "_cumulative": _list_of(_is_int), "_silent": _is_int, "_staleness": _array("i"),
-                  "_bytes": _is_int, "_upload_nbytes": _is_int, "refused": _list_of(_refusal)}
-        layout = {"setting": lambda x: isinstance(x, str), "n_envs": _is_int, "n_agents": _is_int}
+        ledger = {"n_learners": _count, "n_params": _count, "_uploads": _list_of(_array("b")),
+                  "timesteps": _list_of(_count), "mean_returns": _list_of(_is_real),
+                  "_per_learner": _array("i", counts=True), "_cumulative": _list_of(_count), "_silent": _count,
+                  "_staleness": _array("i", counts=True), "_bytes": _count, "_upload_nbytes": _count,
+                  "refused": _list_of(_refusal)}
+        layout = {"setting": lambda x: x in ("parallel", "multi_agent"), "n_envs": lambda x: _is_int(x) and x >= 1,
+                  "n_agents": lambda x: _is_int(x) and x >= 1}
         _TABLES["objects"] = {
             "CommunicationLedger": (CommunicationLedger, ledger, frozenset({"_bytes", "_upload_nbytes", "refused"})),
             "LearnerLayout": (LearnerLayout, layout, frozenset())}
@@ -481,6 +487,9 @@ def _decode_object(f: _Fields) -> Any:
         values[name] = decode(item, f.where(f"fields[{name!r}]"), f.depth + 1)
         if not checks[name](values[name]):
             raise f.fail(f"{_short(values[name])} is not of the type {kind}.{name} has", f"fields[{name!r}]")
+    if kind == "LearnerLayout" and values["n_envs"] % values["n_agents"]:
+        raise f.fail(f"n_envs={values['n_envs']} is not a whole number of copies of n_agents={values['n_agents']}",
+                     "fields")
     obj = cls.__new__(cls)
     obj.__dict__.update(values)  # what unpickling does (for a frozen dataclass too): no constructor runs
     return obj
