@@ -76,9 +76,7 @@ class AggregatedPolicyGradient(AgentDictPredict, DeferredDump, EpisodeRollouts, 
     symbols."""
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": ActorPolicy,
-        "CnnPolicy": ActorCnnPolicy,
-        "MultiInputPolicy": MultiInputActorPolicy,
+        "MlpPolicy": ActorPolicy, "CnnPolicy": ActorCnnPolicy, "MultiInputPolicy": MultiInputActorPolicy,
         "MultiAgentPolicy": MultiAgentPolicy, "MultiAgentCnnPolicy": MultiAgentCnnPolicy,
     }
     #: the communication rule's class; its hyper-parameters are attributes of the algorithm too
