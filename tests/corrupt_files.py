@@ -187,6 +187,14 @@ def _flip(raw: bytes) -> bytes:
     return raw[:offset] + bytes([raw[offset] ^ 0xFF]) + raw[offset + 1:]
 
 
+def _unknown_zip_version(raw: bytes) -> bytes:
+    """The central directory's 'version needed to extract' of the first member set to 23.5 (the fuzzer's find:
+    zipfile raises NotImplementedError for it)."""
+    end = raw.rindex(b"PK\x05\x06")  # the end-of-central-directory record gives the directory's offset
+    at = int.from_bytes(raw[end + 16:end + 20], "little")
+    return raw[:at + 6] + bytes([235, 0]) + raw[at + 8:]
+
+
 def _torch_pickle(marker: Path) -> bytes:
     buffer = io.BytesIO()
     th.save({"weight": Marker(str(marker))}, buffer)
@@ -225,6 +233,7 @@ class Kind:
 KINDS: dict[str, Kind] = {
     # the archive
     "truncated_half": Kind(bytes_of(lambda raw: raw[: len(raw) // 2]), "not a model file|truncated"),
+    "zip_extract_version_unknown": Kind(bytes_of(_unknown_zip_version), "not a model file"),
     "truncated_100_bytes": Kind(bytes_of(lambda raw: raw[:100]), "not a model file|truncated"),
     "empty_file": Kind(bytes_of(lambda raw: b""), "not a model file"),
     "text_file": Kind(bytes_of(lambda raw: b"CartPole-v1:\n  n_envs: 2\n"), "not a model file"),

@@ -167,7 +167,7 @@ def read_safely(path: Any, custom_objects: dict[str, Any] | None = None) -> dict
         archive = zipfile.ZipFile(path)
     except FileNotFoundError:
         raise
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as error:
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as error:  # 'zip file version'
         # "wasn't a zip-file": SB3's own words for it, which users' code may match
         raise ValueError(f"{name} is not a model file: it wasn't a zip-file, or is truncated ({error})") from None
     with archive:
