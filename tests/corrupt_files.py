@@ -308,6 +308,7 @@ KINDS: dict[str, Kind] = {
     "num_timesteps_negative": Kind(set_data(num_timesteps=-1000), "num_timesteps=-1000"),
     "num_timesteps_text": Kind(set_data(num_timesteps="abc"), "num_timesteps='abc'"),
     "num_timesteps_fraction": Kind(set_data(num_timesteps=1.5), "num_timesteps=1.5"),
+    "num_timesteps_null": Kind(set_data(num_timesteps=None), "num_timesteps=None"),
     "n_updates_negative": Kind(set_data(_n_updates=-1), "_n_updates=-1"),
     "n_steps_zero": Kind(set_data(n_steps=0), "n_steps=0"),
     "n_steps_huge": Kind(set_data(n_steps=10**12), "n_steps=1000000000000"),

@@ -424,6 +424,10 @@ COUNTERS = ("num_timesteps", "_total_timesteps", "_num_timesteps_at_start", "_ep
             "n_envs", "n_learners", "n_params")
 
 
+#: the counters every loaded model has as integers (None in a file is corrupt: the checks below compare them)
+ALWAYS_COUNTED = frozenset({"num_timesteps", "_n_updates"})
+
+
 def _non_finite(tensors: Any) -> int:
     if isinstance(tensors, th.Tensor):
         return int((~th.isfinite(tensors)).sum()) if tensors.is_floating_point() else 0
@@ -442,7 +446,7 @@ def check_loaded_model(model: Any, name: str) -> None:
 
     for field in COUNTERS:
         value = model.__dict__.get(field)
-        if value is None:
+        if value is None and field not in ALWAYS_COUNTED:
             continue
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise ValueError(f"{name}: {field}={value!r} must be an integer >= 0; the file is corrupt")
