@@ -168,7 +168,7 @@ def read_safely(path: Any, custom_objects: dict[str, Any] | None = None) -> dict
         archive = zipfile.ZipFile(path)
     except FileNotFoundError:
         raise
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as error:
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as error:  # 'zip file version'
         # "wasn't a zip-file": SB3's own words for it, which users' code may match
         raise ValueError(f"{name} is not a model file: it wasn't a zip-file, or is truncated ({error})") from None
     with archive:
@@ -425,6 +425,10 @@ COUNTERS = ("num_timesteps", "_total_timesteps", "_num_timesteps_at_start", "_ep
             "n_envs", "n_learners", "n_params")
 
 
+#: the counters every loaded model has as integers (None in a file is corrupt: the checks below compare them)
+ALWAYS_COUNTED = frozenset({"num_timesteps", "_n_updates"})
+
+
 def _non_finite(tensors: Any) -> int:
     if isinstance(tensors, th.Tensor):
         return int((~th.isfinite(tensors)).sum()) if tensors.is_floating_point() else 0
@@ -443,7 +447,7 @@ def check_loaded_model(model: Any, name: str) -> None:
 
     for field in COUNTERS:
         value = model.__dict__.get(field)
-        if value is None:
+        if value is None and field not in ALWAYS_COUNTED:
             continue
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise ValueError(f"{name}: {field}={value!r} must be an integer >= 0; the file is corrupt")
