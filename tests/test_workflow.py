@@ -208,7 +208,8 @@ def test_max_grad_norm_clips_the_step_not_the_uploads() -> None:
 @pytest.mark.parametrize("kwargs, match", [
     (dict(max_grad_norm=0.0), r"max_grad_norm=0.0 is invalid"),
     (dict(max_grad_norm=float("nan")), r"max_grad_norm=nan is invalid"),
-    (dict(ent_coef=0.01), r"ent_coef=0.01 is not supported: .* leave ent_coef at 0"),
+    (dict(ent_coef=-0.01), r"ent_coef=-0.01 is invalid: it must be a finite number in \[0, inf\]"),
+    (dict(ent_coef=float("inf")), r"ent_coef=inf is invalid"),
 ])
 def test_sb3_on_policy_arguments_are_checked_by_name(kwargs, match: str) -> None:
     with pytest.raises(ValueError, match=match):

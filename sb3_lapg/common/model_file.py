@@ -151,6 +151,14 @@ def file_label(path: Any) -> str:
     return repr(text)
 
 
+def _with_zip_suffix(path: Any) -> Any:
+    """``path`` as SB3's ``open_path`` opens it: with ``.zip`` added where only that file exists."""
+    if isinstance(path, (str, os.PathLike)) and not os.fspath(path).endswith(".zip") and \
+            not os.path.exists(path) and os.path.exists(f"{os.fspath(path)}.zip"):
+        return f"{os.fspath(path)}.zip"
+    return path
+
+
 def read_safely(path: Any, custom_objects: dict[str, Any] | None = None) -> dict[str, Any]:
     """Check the model file ``path`` and rebuild its pickled ``data`` entries without running code from it.
 
@@ -160,9 +168,7 @@ def read_safely(path: Any, custom_objects: dict[str, Any] | None = None) -> dict
         truncated, too large, holds a member that is not weights-only, or needs unpickling outside the allow-list.
     """
     name = file_label(path)
-    if isinstance(path, (str, os.PathLike)) and not os.fspath(path).endswith(".zip") and \
-            not os.path.exists(path) and os.path.exists(f"{os.fspath(path)}.zip"):
-        path = f"{os.fspath(path)}.zip"  # SB3's open_path adds the suffix
+    path = _with_zip_suffix(path)
     custom_objects = dict(custom_objects or {})
     try:
         archive = zipfile.ZipFile(path)
@@ -256,6 +262,7 @@ def _rebuild_plain(item: Any, key: str, name: str) -> Any:
 def read_plain_entries(path: Any, custom_objects: dict[str, Any] | None = None) -> dict[str, Any] | None:
     """For ``trusted=True``: the plain-data entries of ``path`` rebuilt (SB3 would take them for plain dicts), with
     the caller's ``custom_objects`` in their place; SB3 unpickles the rest. A file this cannot read is left to SB3."""
+    path = _with_zip_suffix(path)
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
