@@ -271,11 +271,13 @@ class IterationCheckpoint(BaseCallback):
 
 class ProgressLine(BaseCallback):
     """One line on stderr every ``every`` iterations: iteration, return ("scaled return" when the learners' rewards
-    are scaled), uploads, elapsed time."""
+    are scaled), uploads, elapsed time. With ``stop=True`` training stops after ``total`` iterations (a budget in
+    env steps gives more iterations than ``total // (n_steps·M)`` when whole episodes end early)."""
 
-    def __init__(self, label: str, total: int, every: int, return_label: str = "return") -> None:
+    def __init__(self, label: str, total: int, every: int, return_label: str = "return", stop: bool = False) -> None:
         super().__init__()
         self.label, self.total, self.every, self.return_label = label, total, every, return_label
+        self.stop = stop
         self._start = time.time()
 
     def _on_rollout_end(self) -> None:
@@ -292,7 +294,8 @@ class ProgressLine(BaseCallback):
                   f"uploads {ledger.total_uploads}, {time.time() - self._start:.0f} s", file=sys.stderr, flush=True)
 
     def _on_step(self) -> bool:
-        return True
+        # the first step of iteration total + 1 ends learn() before that iteration's update
+        return not (self.stop and self.model.communication.n_iterations >= self.total)
 
 
 __all__ = ["CallbackError", "CommunicationCallback", "EveryIterations", "GuardedCallback", "IterationCheckpoint",

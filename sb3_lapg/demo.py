@@ -37,7 +37,8 @@ def train(cls: type[AggregatedPolicyGradient], iterations: int, seed: int) -> Ag
     model = cls("MlpPolicy", env, n_steps=1000, n_episodes=10, learning_rate=2.5e-3, baseline=True, seed=seed,
                 policy_kwargs=dict(net_arch=[32, 32], optimizer_class=th.optim.SGD,
                                    optimizer_kwargs=dict(momentum=0.6)), **paper)
-    progress = ProgressLine(cls.__name__, iterations, max(1, iterations // 10), "scaled return")
+    # the budget is the most env steps `iterations` iterations can take; the callback stops at `iterations`
+    progress = ProgressLine(cls.__name__, iterations, max(1, iterations // 10), "scaled return", stop=True)
     return model.learn(iterations * 1000 * len(SCALES), callback=progress)
 
 

@@ -214,3 +214,15 @@ def test_max_grad_norm_clips_the_step_not_the_uploads() -> None:
 def test_sb3_on_policy_arguments_are_checked_by_name(kwargs, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         LAPG("MlpPolicy", "CartPole-v1", n_steps=16, n_episodes=None, **kwargs)
+
+
+def test_a_progress_line_with_stop_ends_training_after_its_iterations(capsys) -> None:
+    """The demo's ``--iterations 25`` runs 25 iterations, although whole episodes that end early leave budget for
+    more (the demo printed "iteration 28/25" before)."""
+    from sb3_lapg.callbacks import ProgressLine
+
+    model = LAPG("MlpPolicy", "CartPole-v1", n_steps=32, seed=0)
+    model.learn(10**6, callback=ProgressLine("LAPG", 3, 1, stop=True))
+    assert model.communication.n_iterations == 3
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[-1].startswith("LAPG: iteration 3/3"), lines
