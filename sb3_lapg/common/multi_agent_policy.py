@@ -20,7 +20,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_lapg.common.plain_file import load_policy, save_policy
+from sb3_lapg.common.plain_file import PlainPolicyFile
 from sb3_lapg.common.policies import legacy_net_arch
 from sb3_lapg.common.stacked import StackedMLP, member_indices, weighted_layer_gradients
 from sb3_lapg.validation import check_bool, check_int, check_real, short
@@ -34,7 +34,7 @@ class LegacyMultiAgentStateError(ValueError):
     """A MultiAgentPolicy state dict written by sb3-lapg before the stacked actor networks (keys ``agents.{j}.``)."""
 
 
-class MultiAgentPolicy(BasePolicy):
+class MultiAgentPolicy(PlainPolicyFile, BasePolicy):
     """Product of N local actors over an agent-grouped VecEnv: row i of a batch is agent ``i % N`` of copy ``i // N``.
 
     Agent j's actor is an MLP (``net_arch`` hidden layers, then the action-distribution head) with its own θ_j;
@@ -113,17 +113,6 @@ class MultiAgentPolicy(BasePolicy):
                     log_std_init=self.log_std_init, optimizer_class=self.optimizer_class,
                     optimizer_kwargs=self.optimizer_kwargs)
         return data
-
-    def save(self, path: str) -> None:
-        """SB3's ``policy.save``, as plain data: the state dict as tensors, the constructor's arguments as JSON
-        (:mod:`sb3_lapg.common.plain_file`), so that :meth:`load` unpickles nothing."""
-        save_policy(self, path)
-
-    @classmethod
-    def load(cls, path: str, device: th.device | str = "auto", trusted: bool = False) -> Any:
-        """SB3's ``Policy.load``, reading with ``torch.load(weights_only=True)`` and rebuilding from plain data;
-        ``trusted=True`` reads a file in SB3's own format (pickled: it can run code, docs/security.md)."""
-        return load_policy(cls, path, device, trusted)
 
     # ----------------------------------------------------------------------------------- distributions
     def _features(self, obs: th.Tensor, n_lead: int) -> th.Tensor:

@@ -117,3 +117,19 @@ def load_policy(cls: type, path: Any, device: th.device | str = "auto", trusted:
                          f"{' '.join(str(error).split())[:300]})") from None
     return policy.to(device)
 
+
+class PlainPolicyFile:
+    """SB3's ``policy.save`` / ``Policy.load`` as plain data, for this package's policy classes (a base listed
+    before SB3's ``BasePolicy``): the state dict as tensors, the constructor's arguments as JSON, so that ``load``
+    unpickles nothing."""
+
+    def save(self, path: str) -> None:
+        """SB3's ``policy.save``, as plain data (:func:`save_policy`)."""
+        save_policy(self, path)
+
+    @classmethod
+    def load(cls, path: str, device: th.device | str = "auto", trusted: bool = False) -> Any:
+        """SB3's ``Policy.load``, reading with ``torch.load(weights_only=True)`` and rebuilding from plain data;
+        ``trusted=True`` reads a file in SB3's own format (pickled: it can run code, docs/security.md)."""
+        return load_policy(cls, path, device, trusted)
+

@@ -27,7 +27,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_lapg.common.plain_file import load_policy, save_policy
+from sb3_lapg.common.plain_file import PlainPolicyFile
 from sb3_lapg.validation import short
 
 #: the largest hidden layer accepted (a mistyped width should not exhaust memory)
@@ -69,7 +69,7 @@ def actor_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[in
     return [int(w) for w in net_arch]
 
 
-class ActorPolicy(BasePolicy):
+class ActorPolicy(PlainPolicyFile, BasePolicy):
     """π(a|s; θ) with SB3's building blocks and no critic.
 
     ``forward`` returns ``(actions, log_prob)``; :meth:`distribution_from_preprocessed` is what the estimators
@@ -162,17 +162,6 @@ class ActorPolicy(BasePolicy):
             features_extractor_kwargs=self.features_extractor_kwargs,
         )
         return data
-
-    def save(self, path: str) -> None:
-        """SB3's ``policy.save``, as plain data: the state dict as tensors, the constructor's arguments as JSON
-        (:mod:`sb3_lapg.common.plain_file`), so that :meth:`load` unpickles nothing."""
-        save_policy(self, path)
-
-    @classmethod
-    def load(cls, path: str, device: th.device | str = "auto", trusted: bool = False) -> Any:
-        """SB3's ``Policy.load``, reading with ``torch.load(weights_only=True)`` and rebuilding from plain data;
-        ``trusted=True`` reads a file in SB3's own format (pickled: it can run code, docs/security.md)."""
-        return load_policy(cls, path, device, trusted)
 
     def preprocess(self, obs: PyTorchObs) -> PyTorchObs:
         """SB3's observation preprocessing (one-hot, image scaling, float cast): not differentiable, done once."""
