@@ -78,6 +78,10 @@ SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPol
 DEFAULT_SETUPS = list(SETUPS)
 SETUPS["coopnav-parallel-M5-critic"] = "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05), 5-agent worlds"
 SETUPS["coopnav-parallel-M5-homogeneous-critic"] = "homogeneous (5 equal, 2-agent worlds)"
+#: issue 24's two new set-ups: 8 equal CartPole learners over K = CARTPOLE8_ITERATIONS, and 16 heterogeneous
+#: Cooperative Navigation learners (reward scales 1 ... 0.05, geometric; 2-agent worlds, K = 150)
+SETUPS["CartPole-v1-8"] = "homogeneous (8 equal), K = 64"
+SETUPS["coopnav-parallel-M16-critic"] = "heterogeneous (16, c = 1 ... 0.05), 2-agent worlds"
 #: variants of a set-up, as a suffix of its name: the leave-one-out baseline of round 1 instead of the critic, or
 #: N = 40 episodes per learner per iteration instead of 10 (same number of iterations, so 4x the samples)
 VARIANTS = {"@loo": "leave-one-out baseline", "@N40": "N = 40"}
@@ -86,6 +90,7 @@ SETUPS.update({f"{s}@N40": f"{label}, N = 40" for s, label in list(SETUPS.items(
                if s.startswith("coopnav") and "@" not in s})
 CARTPOLE_SCALES = (1.0, 0.5, 0.2, 0.1, 0.05)
 CARTPOLE_STEPS = 60_000
+CARTPOLE8_ITERATIONS = 64  # issue 24: K >= 60 with 8 equal learners (a budget in iterations, whole episodes vary)
 
 
 def one_run(args: tuple[str, str, int, dict]) -> dict:
@@ -108,12 +113,21 @@ def one_run(args: tuple[str, str, int, dict]) -> dict:
     if setup.startswith("CartPole-v1"):  # the defaults; equal learners, or reward scales c_m
         from sb3_lapg.wrappers import make_learner_vec_env
 
+        from sb3_lapg.callbacks import ProgressLine
+
         cls = DistPG if algo == "distpg" else LAPG
-        env = "CartPole-v1" if setup == "CartPole-v1" else make_learner_vec_env(
-            "CartPole-v1", len(CARTPOLE_SCALES), reward_scales=list(CARTPOLE_SCALES), seed=seed)
+        if setup == "CartPole-v1-8":
+            env = make_learner_vec_env("CartPole-v1", 8, seed=seed)
+        else:
+            env = "CartPole-v1" if setup == "CartPole-v1" else make_learner_vec_env(
+                "CartPole-v1", len(CARTPOLE_SCALES), reward_scales=list(CARTPOLE_SCALES), seed=seed)
         model = cls("MlpPolicy", env, seed=seed, **overrides)
         start = time.process_time()
-        model.learn(CARTPOLE_STEPS)
+        if setup == "CartPole-v1-8":  # exactly K iterations: stop at the first step of iteration K + 1
+            stop = ProgressLine(setup, CARTPOLE8_ITERATIONS, every=10**9, stop=True)
+            model.learn(10**8, callback=stop)
+        else:
+            model.learn(CARTPOLE_STEPS)
     else:
         experiment = load_experiment(packaged_config(algo), setup, algo)
         env = experiment.make_env(seed)

@@ -146,6 +146,25 @@ coopnav-parallel-M5-homogeneous-critic:
   gamma: 0.99
   estimator: gpomdp
 
+coopnav-parallel-M16-critic:
+  # Not in the paper (issue 24's sweep): 16 heterogeneous learners (reward scales 1 ... 0.05, geometric), each
+  # its own 2-agent world, N = 10.
+  env_id: sb3_lapg/CooperativeNavigation-v0
+  n_envs: 16
+  n_timesteps: 480000             # K = 150 iterations
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[30, 10], activation_fn=nn.ReLU, optimizer_class=th.optim.Adam)"
+  env_kwargs: {N: 2, reward: lapg, max_cycles: 20}
+  vec_env_wrapper:
+    - sb3_lapg.zoo.wrappers.learner_reward_scales:
+        reward_scales: [1.0, 0.819, 0.671, 0.549, 0.45, 0.368, 0.302, 0.247, 0.202, 0.166, 0.136, 0.111, 0.091,
+                        0.075, 0.061, 0.05]
+  learning_rate: 0.003
+  baseline: critic
+  n_steps: 200
+  gamma: 0.99
+  estimator: gpomdp
+
 coopnav-parallel-M5-critic:
   # Fig. 4: 5 learners, each its own 5-agent world (the paper's).
   env_id: sb3_lapg/CooperativeNavigation-v0
