@@ -111,9 +111,8 @@ def one_run(args: tuple[str, str, int, dict]) -> dict:
     warnings.filterwarnings("ignore")
     algo = "distpg" if rule.startswith("PG") else "lapg"
     if setup.startswith("CartPole-v1"):  # the defaults; equal learners, or reward scales c_m
-        from sb3_lapg.wrappers import make_learner_vec_env
-
         from sb3_lapg.callbacks import ProgressLine
+        from sb3_lapg.wrappers import make_learner_vec_env
 
         cls = DistPG if algo == "distpg" else LAPG
         if setup == "CartPole-v1-8":
@@ -247,7 +246,7 @@ def goals_report(rows: list[dict], out: str) -> None:
             ret = np.array([float(r["final_return"]) for r in rs])
             up = np.mean([int(r["total_uploads"]) for r in rs]) / pg_up
             by = np.mean([int(r["bytes_uploaded"]) for r in rs]) / pg_bytes
-            close = ret.mean() >= target - pg_ret.std()
+            close = ret.mean() >= pg_ret.mean() - pg_ret.std()  # the final returns' means (runs may differ in K)
             auc = ""
             if rule.startswith("adaptive") and all(f in curves for f in FIXED_XI):
                 end = min(min(c["uploads"][-1] for c in curves[f]) for f in (rule, *FIXED_XI))

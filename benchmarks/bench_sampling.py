@@ -13,6 +13,10 @@ critic baseline), trained from the same seed for the same number of env steps. R
 and the ratios whole episodes / fixed ``n_steps``.
 
     python benchmarks/bench_sampling.py [--env CartPole-v1] [--steps 20000] [--repeats 3]
+
+``--per-iteration`` instead runs the default sampling once and prints, per iteration, each learner's N_m (fixed
+before the round), the steps of its N_m episodes S_m and the share of the lockstep's steps spent waiting for the
+slowest learner, 1 − Σ_m S_m / (M max_m S_m) (deterministic given the seed: no timing).
 """
 
 from __future__ import annotations
@@ -48,6 +52,42 @@ class CountKept(BaseCallback):
         self.taken += int(ids.size)
 
 
+class CountWaiting(BaseCallback):
+    """Per iteration: every sub-env's N_m, its kept steps S_m, and the lockstep's length max_m S_m (or more)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_start(self) -> None:
+        self.targets = self.model.episode_targets(self.model.env.num_envs)
+
+    def _on_rollout_end(self) -> None:
+        buffer = self.model.rollout_buffer
+        ids, _ = episode_ids(buffer.episode_starts, self.model.rollout_last_dones)
+        self.rows.append((ids.shape[0], (ids >= 0).sum(axis=0), np.asarray(self.targets).copy()))
+
+
+def per_iteration(env_id: str, steps: int, seed: int) -> None:
+    model = LAPG("MlpPolicy", env_id, seed=seed)
+    counter = CountWaiting()
+    model.learn(steps, callback=counter)
+    print(f"LAPG defaults on {env_id}, seed {seed}, {steps:,} env steps: per iteration, N_m and S_m per learner")
+    print("| iteration | lockstep steps | N_m | S_m | waiting |")
+    print("|---:|---:|---|---|---:|")
+    waits = []
+    for k, (length, kept, targets) in enumerate(counter.rows, start=1):
+        wait = 1.0 - kept.sum() / (len(kept) * length)
+        waits.append(wait)
+        print(f"| {k} | {length} | {' '.join(map(str, targets))} | {' '.join(map(str, kept))} | {wait:.0%} |")
+    taken = sum(length * len(kept) for length, kept, _ in counter.rows)
+    print(f"steps in the gradient: {sum(int(kept.sum()) for _, kept, _ in counter.rows) / taken:.1%}; waiting per "
+          f"iteration: median {np.median(waits):.0%}, from {min(waits):.0%} to {max(waits):.0%}")
+
+
 def one_run(env_id: str, n_episodes: str | None, steps: int, seed: int) -> dict[str, float]:
     model = LAPG("MlpPolicy", env_id, seed=seed, n_episodes=n_episodes)
     counter = CountKept()
@@ -64,9 +104,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--per-iteration", action="store_true",
+                        help="one run of the default sampling: N_m, S_m and the waiting share per iteration")
     args = parser.parse_args()
     th.set_num_threads(1)
     warnings.filterwarnings("ignore")
+    if args.per_iteration:
+        per_iteration(args.env, args.steps, args.seed)
+        return
     variants = {"whole episodes (auto)": "auto", "fixed n_steps (None)": None}
     runs: dict[str, list[dict[str, float]]] = {name: [] for name in variants}
     for repeat in range(args.repeats):
