@@ -66,10 +66,14 @@ RULES: dict[str, dict] = {
     "window same-sample ξ=1/D int8": dict(xi=1 / D, innovation="same_sample", upload="window_mean",
                                           upload_codec="int8"),
     "PG int8": dict(upload_codec="int8"),
+    # issue 24, labelled extra rows: how far a fixed ξ must go to reach 1/M uploads with 16 learners
+    "window same-sample ξ=20/D": dict(xi=20 / D, innovation="same_sample", upload="window_mean"),
+    "window same-sample ξ=500/D": dict(xi=500 / D, innovation="same_sample", upload="window_mean"),
 }
 #: issue 24's rules (their rows keep bytes and curves, in their own CSV: ``--out docs/results/pareto-adaptive``)
 CODEC_RULES = ("PG", "window same-sample ξ=1/D", "window same-sample ξ=5/D", "adaptive", "adaptive int8",
-               "adaptive int4", "window same-sample ξ=1/D int8", "PG int8")
+               "adaptive int4", "window same-sample ξ=1/D int8", "PG int8", "window same-sample ξ=20/D",
+               "window same-sample ξ=500/D")
 SETUPS = {"coopnav-multiagent-M2-critic": "heterogeneous (c = 1, 0.2)", "CartPole-v1": "homogeneous (5 equal)",
           "CartPole-v1-c": "heterogeneous (c = 1, 0.5, 0.2, 0.1, 0.05)",
           "coopnav-parallel-M2-critic": "heterogeneous (c = 1, 0.2)",
