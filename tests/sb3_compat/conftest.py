@@ -3,8 +3,8 @@
 import pytest
 import stable_baselines3
 
-#: the SB3 release these tests come from (README.md); an older SB3 lacks APIs they import (SB3 2.6, which make
-#: test-lowest installs, lacks ConstantSchedule), so under it they are not collected, and the run's summary says so
+#: the SB3 release these tests come from (README.md); an older SB3 lacks APIs they import (SB3 2.7, which make
+#: test-lowest installs, predates the port), so under it they are not collected, and the run's summary says so
 PORTED_FROM = (2, 9)
 INSTALLED = tuple(int(part) for part in stable_baselines3.__version__.split(".")[:2])
 if INSTALLED < PORTED_FROM:
