@@ -181,6 +181,15 @@ def _encode_space(space: Any) -> dict[str, Any]:
     return {MARK: "space", "kind": kind, **fields, "np_random": None if rng is None else encode(rng)}
 
 
+def _takes_dtype(kind: str) -> bool:
+    """Whether the installed gymnasium's ``kind`` constructor has a ``dtype`` argument (Discrete: from 1.2.2)."""
+    import inspect
+
+    from gymnasium import spaces
+
+    return "dtype" in inspect.signature(getattr(spaces, kind).__init__).parameters
+
+
 #: the constructor arguments each space is rebuilt from (``dtype`` too, except MultiBinary, Dict and Tuple)
 _SPACE_FIELDS: dict[str, tuple[str, ...]] = {"Box": ("low", "high"), "Discrete": ("n", "start"),
                                              "MultiDiscrete": ("nvec", "start"), "MultiBinary": ("n",),
@@ -373,8 +382,12 @@ def _decode_space(f: _Fields) -> Any:
                 raise f.fail(f"{_short(item)} is not a number or an array", name)
         if kind != "MultiBinary":
             args["dtype"] = f.raw("dtype", str, "a dtype")
+    # Discrete takes a dtype from gymnasium 1.2.2 on; before, it is always int64, which the saved one must then be
+    fixed_dtype = args.pop("dtype") if "dtype" in args and not _takes_dtype(kind) else None
     try:
         space = getattr(spaces, kind)(**args)
+        if fixed_dtype is not None and np.dtype(space.dtype) != np.dtype(fixed_dtype):
+            raise ValueError(f"dtype {fixed_dtype!r}: this gymnasium's {kind} is always {np.dtype(space.dtype)}")
     except Exception as error:  # noqa: BLE001 - gymnasium checks the arguments with assertions and anything else
         raise f.fail(f"is not a valid {kind} ({type(error).__name__}: {str(error)[:150]})") from None
     rng = f.decoded("np_random")

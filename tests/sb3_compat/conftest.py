@@ -3,7 +3,7 @@
 import pytest
 import stable_baselines3
 
-#: the SB3 release these tests come from (README.md); an older SB3 lacks APIs they import (SB3 2.7, which make
+#: the SB3 release these tests come from (README.md); an older SB3 lacks APIs they import (SB3 2.8, which make
 #: test-lowest installs, predates the port), so under it they are not collected, and the run's summary says so
 PORTED_FROM = (2, 9)
 INSTALLED = tuple(int(part) for part in stable_baselines3.__version__.split(".")[:2])
