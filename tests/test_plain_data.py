@@ -364,3 +364,24 @@ def test_torchrun_checkpoint_is_version_3_and_restarts_without_any_unpickler(tmp
     assert main([*argv, "-n", str(2 * 32 * 4), "--resume"]) == 0
     assert_no_pickle(checkpoint)
     assert LAPG.load(checkpoint).communication.n_iterations > before
+
+
+def test_a_discrete_space_is_rebuilt_on_a_gymnasium_whose_discrete_takes_no_dtype(monkeypatch) -> None:
+    """gymnasium < 1.2.2 (the lowest claimed is 1.0.0): Discrete has no ``dtype`` argument and is always int64. The
+    saved int64 space is rebuilt without it; a saved int32 one cannot be, and is refused naming the field."""
+    from sb3_lapg.common import plain_data
+
+    saved = encode(gym.spaces.Discrete(4, start=1, seed=3))
+    narrow = {**saved, "dtype": encode(np.dtype(np.int32).str)}
+    monkeypatch.setattr(plain_data, "_takes_dtype", lambda kind: kind != "Discrete")
+    real = gym.spaces.Discrete
+
+    def old_discrete(n, start=0, seed=None, **kwargs):  # as gymnasium 1.0's: no dtype argument
+        assert not kwargs, kwargs
+        return real(n, start=start, seed=seed)
+
+    monkeypatch.setattr(gym.spaces, "Discrete", old_discrete)
+    space = decode(saved, "action_space")
+    assert isinstance(space, real) and space.n == 4 and space.start == 1 and space.dtype == np.int64
+    with pytest.raises(plain_data.PlainDataError, match=r"action_space.*is not a valid Discrete.*always int64"):
+        decode(narrow, "action_space")
