@@ -221,6 +221,9 @@ def test_reordering_params_keeps_the_resume_fingerprint(tmp_path: Path, capsys) 
 class NanReward(gym.Wrapper):
     """CartPole whose fifth reward is NaN."""
 
+    # a plain dict: gymnasium 1.0's make() reads the entry point's class attribute, where Wrapper's is not a dict
+    metadata = {"render_modes": []}
+
     def __init__(self, **kwargs) -> None:
         super().__init__(gym.make(ENTRY))
         self.steps = 0
